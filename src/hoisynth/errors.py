@@ -1,0 +1,21 @@
+"""Errors that users can act on.
+
+Every error raised for bad input is a :class:`HoisynthError` whose message is one line that
+names the problem and the fix. The CLI prints it and exits with status 2, without a traceback.
+"""
+
+
+class HoisynthError(Exception):
+    """Base class for user-facing errors (bad input, missing files, wrong checkpoints)."""
+
+
+class MeshError(HoisynthError):
+    """An object mesh is unusable (broken, not watertight, wrong units, too large)."""
+
+
+class MissingAssetError(HoisynthError):
+    """A licensed asset (MANO, GRAB) that the user must provide was not found."""
+
+
+class SequenceFormatError(HoisynthError):
+    """A ``HOISequence`` file or array has the wrong keys, shapes or values."""
