@@ -24,8 +24,12 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-bench_app = typer.Typer(help="Speed and memory benchmarks that print figures.", no_args_is_help=True)
-hands_app = typer.Typer(help="Hand models: render poses, list the pose library.", no_args_is_help=True)
+bench_app = typer.Typer(
+    help="Speed and memory benchmarks that print figures.", no_args_is_help=True
+)
+hands_app = typer.Typer(
+    help="Hand models: render poses, list the pose library.", no_args_is_help=True
+)
 mesh_app = typer.Typer(help="Object meshes: validate a mesh file.", no_args_is_help=True)
 objects_app = typer.Typer(help="Built-in procedural objects.", no_args_is_help=True)
 seq_app = typer.Typer(help="HOISequence files: inspect.", no_args_is_help=True)
@@ -74,7 +78,9 @@ def info() -> None:
     from hoisynth.data.objects import list_builtin_objects
 
     mano_dir = os.environ.get("HOISYNTH_MANO_DIR")
-    typer.echo(f"hoisynth {__version__}  (python {sys.version.split()[0]}, torch {torch.__version__})")
+    typer.echo(
+        f"hoisynth {__version__}  (python {sys.version.split()[0]}, torch {torch.__version__})"
+    )
     typer.echo(f"cuda available: {torch.cuda.is_available()}")
     typer.echo("hand models: openhand (built in)" + (f", mano ({mano_dir})" if mano_dir else ""))
     names = list_builtin_objects()
@@ -188,7 +194,9 @@ def objects_export(
     obj = builtin_object(name)
     suffix = out.suffix.lower().lstrip(".")
     if suffix not in ("obj", "ply", "stl", "glb"):
-        raise HoisynthError(f"unsupported mesh extension {out.suffix!r}; use .obj, .ply, .stl or .glb")
+        raise HoisynthError(
+            f"unsupported mesh extension {out.suffix!r}; use .obj, .ply, .stl or .glb"
+        )
     data = obj.mesh.export(file_type=suffix)
     atomic_write_bytes(out, data.encode() if isinstance(data, str) else data)
     typer.echo(f"wrote {out}")

@@ -19,3 +19,19 @@ class MissingAssetError(HoisynthError):
 
 class SequenceFormatError(HoisynthError):
     """A ``HOISequence`` file or array has the wrong keys, shapes or values."""
+
+
+class ModelConfigError(HoisynthError):
+    """A network or text-encoder name, setting or input does not fit (preset, dims)."""
+
+
+class GenerativeConfigError(HoisynthError):
+    """A generative-process setting (schedule, sampler, steps, guidance, shapes) is invalid."""
+
+
+class BasisFileError(HoisynthError):
+    """A BPS basis file is missing, unreadable or has the wrong arrays."""
+
+
+class AnnotationError(HoisynthError):
+    """Text annotations or text labels are malformed, unknown or inconsistent."""

@@ -50,7 +50,12 @@ class Condition:
     def map(self, fn) -> Condition:  # noqa: ANN001 - fn: Tensor -> Tensor
         """Apply ``fn`` to every tensor field (e.g. ``lambda v: v.repeat(2, *[1]*(v.dim()-1))``)."""
         return replace(
-            self, **{f.name: fn(getattr(self, f.name)) for f in fields(self) if getattr(self, f.name) is not None}
+            self,
+            **{
+                f.name: fn(getattr(self, f.name))
+                for f in fields(self)
+                if getattr(self, f.name) is not None
+            },
         )
 
     def concat(self, other: Condition) -> Condition:
