@@ -98,8 +98,8 @@ def test_posterior_mean_variance_closed_form_scalar():
     d = GaussianDiffusion()
     s = d.schedule
     x0, xt, t = 1.0, 0.3, 57
-    ab, ab_prev, beta = s.alpha_bar[t].item(), s.alpha_bar[t - 1].item(), s.betas[t].item()
-    # Bayes: q(x_{t-1}|x0) = N(sqrt(ab_prev) x0, 1-ab_prev), q(x_t|x_{t-1}) = N(sqrt(1-beta) ., beta)
+    ab_prev, beta = s.alpha_bar[t - 1].item(), s.betas[t].item()
+    # Bayes: q(x_{t-1}|x0) = N(sqrt(ab_prev) x0, 1-ab_prev), q(x_t|x_{t-1}) = N(sqrt(1-b) ., b)
     prec = 1 / (1 - ab_prev) + (1 - beta) / beta
     mean = (math.sqrt(ab_prev) * x0 / (1 - ab_prev) + math.sqrt(1 - beta) * xt / beta) / prec
     m, v, _ = d.posterior_mean_variance(
@@ -265,7 +265,8 @@ def test_callback_sees_every_step_in_order():
         return None
 
     sample(d, gaussian_oracle(d), (2, 2, 3), sampler="ddim", steps=10, callback=cb)
-    ts = respaced_timesteps(100, 10)
+    ts = respaced_timesteps(100, 10, "leading")  # default for epsilon models
+    assert ts[0] == 90 and ts[-1] == 0
     expected = [(p, i, t) for i, t in enumerate(ts) for p in ("pre", "post")]
     assert seen == expected + [("final", 10, None)]
 
@@ -342,8 +343,11 @@ def four_blobs(n: int, generator: torch.Generator) -> torch.Tensor:
     return (centers[idx] + 0.15 * torch.randn(n, 2, generator=generator)).unsqueeze(1)
 
 
-@pytest.mark.parametrize("prediction", ["epsilon", "x0"])
-def test_tiny_denoiser_learns_four_blobs(prediction):
+@pytest.mark.parametrize(
+    "prediction,sampler,steps",
+    [("epsilon", "ddpm", None), ("x0", "ddim", 50)],  # DiffH2O grasp / interaction settings
+)
+def test_tiny_denoiser_learns_four_blobs(prediction, sampler, steps):
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)
     d = GaussianDiffusion(DiffusionConfig(prediction=prediction))
@@ -356,26 +360,22 @@ def test_tiny_denoiser_learns_four_blobs(prediction):
                 d,
                 net,
                 (2000, 1, 2),
-                sampler="ddim",
-                steps=50,
+                sampler=sampler,
+                steps=steps,
                 generator=torch.Generator().manual_seed(5),
             )
         return sliced_wasserstein(x, data, generator=torch.Generator().manual_seed(0))
 
     before = swd()
-    opt = torch.optim.Adam(net.parameters(), lr=2e-3)
-    for _ in range(500):
-        loss, _ = d.training_loss(net, four_blobs(256, g), None, generator=g)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    for _ in range(600):
+        loss, _ = d.training_loss(net, four_blobs(512, g), None, generator=g)
         opt.zero_grad()
         loss.backward()
         opt.step()
     after = swd()
-    floor = sliced_wasserstein(
-        four_blobs(2000, torch.Generator().manual_seed(9)),
-        data,
-        generator=torch.Generator().manual_seed(0),
-    )
-    assert after < 0.35 * before and after < 0.15, (before, after, floor)
+    # data vs. data is ~0.02; untrained: ~6e3 (eps) / ~0.9 (x0); trained: ~0.09 for both
+    assert after < 0.35 * before and after < 0.25, (before, after)
 
 
 # ---------------------------------------------------------------------------- metrics

@@ -33,11 +33,13 @@ hands_app = typer.Typer(
 mesh_app = typer.Typer(help="Object meshes: validate a mesh file.", no_args_is_help=True)
 objects_app = typer.Typer(help="Built-in procedural objects.", no_args_is_help=True)
 seq_app = typer.Typer(help="HOISequence files: inspect.", no_args_is_help=True)
+data_app = typer.Typer(help="Datasets: synthesise, prepare GRAB, statistics.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 app.add_typer(hands_app, name="hands")
 app.add_typer(mesh_app, name="mesh")
 app.add_typer(objects_app, name="objects")
 app.add_typer(seq_app, name="seq")
+app.add_typer(data_app, name="data")
 
 
 def user_errors(fn: F) -> F:
@@ -120,19 +122,20 @@ def hands_render(
     """Render a hand in a library pose to a PNG (offscreen, no GPU)."""
     import torch
 
-    from hoisynth.hands.openhand.poses import get_pose
-    from hoisynth.viz.render import render_meshes, save_png
+    from hoisynth.hands.openhand import openhand_pose
+    from hoisynth.viz.render import HAND_TO_WORLD_DORSAL, render_meshes, save_png
 
     if side not in ("right", "left"):
         raise HoisynthError(f"unknown side {side!r}; use 'right' or 'left'")
     hand = _hand_model(model, mano_dir)
-    full_pose = torch.as_tensor(get_pose(pose), dtype=torch.float32).reshape(1, 45)
-    if side == "left":
-        full_pose = full_pose.reshape(1, 15, 3) * torch.tensor([1.0, -1.0, -1.0])
-        full_pose = full_pose.reshape(1, 45)
-    output = hand(torch.zeros(1, 3), full_pose, side=side)
+    full_pose = torch.as_tensor(openhand_pose(pose, side), dtype=hand.dtype).reshape(1, 45)
+    output = hand(torch.zeros(1, 3), hand.encode_hand_pose(full_pose, side), side=side)
+    # Show the hand fingers-up, palm toward the camera (the renderer's world is y-up).
+    verts = output.vertices[0].detach().double().numpy() @ HAND_TO_WORLD_DORSAL.T
+    if side == "left":  # the left hand's fingers point along -x: turn it 180 degrees in view
+        verts[:, :2] *= -1.0
     image = render_meshes(
-        [(output.vertices[0].detach().numpy(), output.faces.numpy(), (0.93, 0.75, 0.62))],
+        [(verts, output.faces.numpy(), (0.93, 0.75, 0.62))],
         width=width,
         height=height,
         view=view,
@@ -145,9 +148,9 @@ def hands_render(
 @user_errors
 def hands_poses() -> None:
     """List the named poses of the built-in pose library."""
-    from hoisynth.hands.openhand.poses import list_poses
+    from hoisynth.hands.openhand import openhand_pose_names
 
-    for name in list_poses():
+    for name in openhand_pose_names():
         typer.echo(name)
 
 
@@ -215,6 +218,55 @@ def seq_info(path: Annotated[Path, typer.Argument(help="HOISequence .npz file.")
     for level, texts in seq.texts.items():
         for text in texts:
             typer.echo(f"  [{level}] {text}")
+
+
+# ---------------------------------------------------------------- datasets
+@data_app.command("synth")
+@user_errors
+def data_synth(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Empty folder to write the dataset to.")],
+    num: Annotated[int, typer.Option(help="Number of training sequences.")] = 2000,
+    num_test: Annotated[int, typer.Option(help="Number of test sequences (unseen objects).")] = 400,
+    seed: Annotated[int, typer.Option(help="Random seed (same seed, same dataset).")] = 0,
+    fps: Annotated[float, typer.Option(help="Frame rate.")] = 20.0,
+    workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
+    objects: Annotated[
+        str | None, typer.Option(help="Comma-separated object names to restrict to.")
+    ] = None,
+) -> None:
+    """Generate the synthetic HOI dataset (the embedded default training data)."""
+    from hoisynth.data.synth.generate import SynthConfig, generate_dataset
+
+    if num < 0 or num_test < 0:
+        raise HoisynthError("--num and --num-test must be >= 0")
+    config = SynthConfig(
+        num_train=num,
+        num_test=num_test,
+        seed=seed,
+        fps=fps,
+        workers=workers,
+        objects=[o.strip() for o in objects.split(",")] if objects else None,
+    )
+    path = generate_dataset(out, config)
+    typer.echo(f"wrote {num + num_test} sequences to {path}")
+
+
+@data_app.command("stats")
+@user_errors
+def data_stats(
+    directory: Annotated[Path, typer.Argument(help="Dataset folder (with index.json).")],
+    max_sequences: Annotated[
+        int, typer.Option(help="Sequences to measure quality on (0: labels only, -1: all).")
+    ] = 200,
+    stride: Annotated[int, typer.Option(help="Measure every k-th frame.")] = 2,
+) -> None:
+    """Label counts and ground-truth quality (penetration depth, contact while holding)."""
+    from hoisynth.data.stats import dataset_stats, format_stats
+
+    stats = dataset_stats(
+        directory, max_sequences=None if max_sequences < 0 else max_sequences, stride=stride
+    )
+    typer.echo(format_stats(stats))
 
 
 def main() -> None:  # pragma: no cover - console entry point alias

@@ -35,3 +35,19 @@ class BasisFileError(HoisynthError):
 
 class AnnotationError(HoisynthError):
     """Text annotations or text labels are malformed, unknown or inconsistent."""
+
+
+class CheckpointError(HoisynthError):
+    """A training checkpoint is missing, incomplete, corrupt or does not fit the requested model."""
+
+
+class TrainingConfigError(HoisynthError):
+    """A training setting, preset name, override or data source is invalid."""
+
+
+class ViewerError(HoisynthError):
+    """Bad input to the web viewer or HTML export (no sequences, bad port, bad output path)."""
+
+
+class EvaluationError(HoisynthError):
+    """Evaluation inputs do not fit (missing object mesh, mismatched samples, bad settings)."""

@@ -30,7 +30,7 @@ guidance, and decoding ignores them.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -164,6 +164,9 @@ class FeatureCodec:
         outputs = seq.hand_outputs(self.hand_model)
         for side in SIDES:
             track = seq.hands[side]
+            if side not in outputs:  # an absent hand is all zeros
+                blocks.append(np.zeros((seq.num_frames, cfg.hand_dim)))
+                continue
             blocks.append(np.asarray(track.transl, np.float64) - ref)
             blocks.append(axis_angle_to_rotation_6d(torch.as_tensor(track.global_orient)).numpy())
             blocks.append(_hand_pca(self.hand_model, track.hand_pose, side, cfg.num_pca_comps))
@@ -214,8 +217,13 @@ class FeatureCodec:
                 scale=base.scale,
                 present=base.present,
             )
-        return template.replace_motion(
+        labels = dict(template.labels)
+        if "grasp_frame" in labels and labels["grasp_frame"] >= frames:
+            labels.pop("grasp_frame")
+        return replace(
+            template,
             object_transl=obj_t.astype(np.float32),
             object_orient=obj_r.astype(np.float32),
             hands=hands,
+            labels=labels,
         )

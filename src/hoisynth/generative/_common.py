@@ -52,7 +52,8 @@ def masked_mse(
     else:
         if frame_mask.shape != err.shape[:-1]:
             raise GenerativeConfigError(
-                f"frame_mask must be (B, T) = {tuple(err.shape[:-1])}, got {tuple(frame_mask.shape)}"
+                f"frame_mask must be (B, T) = {tuple(err.shape[:-1])}, "
+                f"got {tuple(frame_mask.shape)}"
             )
         m = frame_mask.to(err.dtype)
     denom = (m.sum() * err.shape[-1]).clamp(min=1.0)

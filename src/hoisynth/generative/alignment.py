@@ -218,5 +218,7 @@ class MotionTextAlignment(nn.Module):
         m = self.embed_motion(motion, cond.frame_mask)
         t = self.embed_text(cond)
         loss, logs = info_nce(m, t, self.temperature)
-        logs = dict(logs, loss_align=float(loss.detach()), temperature=float(self.temperature))
+        logs = dict(
+            logs, loss_align=float(loss.detach()), temperature=float(self.temperature.detach())
+        )
         return AlignmentOutput(loss, logs, m, t)

@@ -14,7 +14,7 @@ per-step updates they use.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 
@@ -129,7 +129,7 @@ def respaced_timesteps(num_train_steps: int, steps: int, spacing: str = "trailin
 
 
 def _coef(values: torch.Tensor, t_int: torch.Tensor | int, like: torch.Tensor) -> torch.Tensor:
-    """Gather float64 schedule ``values`` at ``t_int`` ((B,) or int) as (B, 1, ..., 1) in x's dtype."""
+    """Gather float64 ``values`` at ``t_int`` ((B,) or int) as (B, 1, ..., 1) in x's dtype."""
     if isinstance(t_int, int):
         return values[t_int].to(device=like.device, dtype=like.dtype)
     out = values.to(t_int.device)[t_int.long()].to(like.dtype)
@@ -272,22 +272,27 @@ class GaussianDiffusion:
         x0: torch.Tensor,
         cond: Condition | None,
         frame_mask: torch.Tensor | None = None,
-        **kwargs,
+        **kwargs: Any,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """``(loss, logs)`` of :meth:`training_step` (same arguments)."""
         out = self.training_step(net, x0, cond, frame_mask, **kwargs)
         return out.loss, out.logs
 
     # ------------------------------------------------------------------ sampling steps
+    def default_spacing(self) -> str:
+        """``"leading"`` for epsilon models (see :func:`respaced_timesteps`), else trailing."""
+        return "leading" if self.config.prediction == "epsilon" else "trailing"
+
     def sampling_steps(
-        self, sampler: str = "ddpm", steps: int | None = None, spacing: str = "trailing"
+        self, sampler: str = "ddpm", steps: int | None = None, spacing: str | None = None
     ) -> list[DiffusionStep]:
         """Plan of a DDPM / DDIM run: one :class:`DiffusionStep` per network evaluation.
 
         Args:
             sampler: ``"ddpm"`` (ancestral) or ``"ddim"``.
             steps: number of steps; default all ``T`` for DDPM and 50 for DDIM.
-            spacing: how a subset is chosen, see :func:`respaced_timesteps`.
+            spacing: how a subset is chosen, see :func:`respaced_timesteps`; default
+                :meth:`default_spacing`. Irrelevant when all ``T`` steps are used.
         """
         if sampler not in DIFFUSION_SAMPLERS:
             raise GenerativeConfigError(
@@ -295,7 +300,7 @@ class GaussianDiffusion:
             )
         if steps is None:
             steps = self.num_steps if sampler == "ddpm" else min(50, self.num_steps)
-        ts = respaced_timesteps(self.num_steps, int(steps), spacing)
+        ts = respaced_timesteps(self.num_steps, int(steps), spacing or self.default_spacing())
         ab = self.schedule.alpha_bar
         plan = []
         for i, t in enumerate(ts):

@@ -13,8 +13,8 @@ Write ``a(tau) = 1 - (1 - sigma_min) tau``. The conditional target velocity is t
       = (x_1 - (1 - sigma_min) x_tau) / a                     (FlowHOI eqs. 3 and 19),
 
 because ``a + (1 - sigma_min) tau = 1``. The inverse needs no division:
-``x_1 = a v + (1 - sigma_min) x_tau``. Near ``tau = 1`` the denominator falls to ``sigma_min``, so an
-x-prediction's error is amplified by ``1 / a``; we divide by ``max(a, eps_guard)`` instead.
+``x_1 = a v + (1 - sigma_min) x_tau``. Near ``tau = 1`` the denominator falls to ``sigma_min``,
+so an x-prediction's error is amplified by ``1 / a``; we divide by ``max(a, eps_guard)`` instead.
 
 The network is called as ``net(x_tau, tau, cond)`` and outputs either the clean sample ``x_1``
 (``prediction="x"``, FlowHOI eq. 18) or the velocity (``prediction="v"``, eq. 4).
@@ -23,7 +23,7 @@ The network is called as ``net(x_tau, tau, cond)`` and outputs either the clean 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 
@@ -232,7 +232,7 @@ class FlowMatching:
         x1: torch.Tensor,
         cond: Condition | None,
         frame_mask: torch.Tensor | None = None,
-        **kwargs,
+        **kwargs: Any,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """``(loss, logs)`` of :meth:`training_step` (same arguments)."""
         out = self.training_step(net, x1, cond, frame_mask, **kwargs)

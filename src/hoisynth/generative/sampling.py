@@ -109,7 +109,8 @@ def _normalize(out: StepUpdate | torch.Tensor | None, state: StepState) -> StepU
         out = StepUpdate(x_clean=out) if state.phase == "post" else StepUpdate(x=out)
     if not isinstance(out, StepUpdate):
         raise GenerativeConfigError(
-            f"a sampling callback returned {type(out).__name__}; return StepUpdate, a tensor or None"
+            f"a sampling callback returned {type(out).__name__}; "
+            "return StepUpdate, a tensor or None"
         )
     if state.phase == "post" and out.x is not None:
         raise GenerativeConfigError(
@@ -177,7 +178,7 @@ def sample(
     callback: StepCallback | None = None,
     x_init: torch.Tensor | None = None,
     eta: float = 0.0,
-    timestep_spacing: str = "trailing",
+    timestep_spacing: str | None = None,
     time_shift: float = 1.0,
     device: torch.device | str | None = None,
     dtype: torch.dtype = torch.float32,
@@ -199,7 +200,9 @@ def sample(
         callback: see the module docstring; combine several with :func:`compose`.
         x_init: (B, T, D) initial state instead of fresh noise.
         eta: DDIM stochasticity (0 = deterministic, 1 = DDPM-like).
-        timestep_spacing: diffusion respacing, ``"trailing"`` or ``"linspace"``.
+        timestep_spacing: diffusion respacing, ``"trailing"``, ``"linspace"`` or ``"leading"``;
+            default ``"leading"`` for epsilon models and ``"trailing"`` for x0 models (see
+            :func:`~.diffusion.respaced_timesteps`).
         time_shift: flow grid warp (1 = uniform ``tau_k = k / K``), see ``FlowMatching.time_grid``.
         device, dtype: of the state (default: ``x_init``'s, else CPU float32).
 
@@ -238,7 +241,9 @@ def sample(
     )
 
 
-def _diffusion_info(process: GaussianDiffusion, st: DiffusionStep, sampler: str, eta: float):
+def _diffusion_info(
+    process: GaussianDiffusion, st: DiffusionStep, sampler: str, eta: float
+) -> dict[str, Any]:
     return {
         "t_int": st.t_int,
         "t_int_prev": st.t_int_prev,
@@ -257,7 +262,7 @@ def _sample_diffusion(
     sampler: str,
     steps: int | None,
     eta: float,
-    spacing: str,
+    spacing: str | None,
     generator: torch.Generator | None,
     callback: StepCallback | None,
 ) -> torch.Tensor:
@@ -287,7 +292,7 @@ def _sample_diffusion(
         x_in, x0_hat, eps_hat = evaluate(
             x,
             st.net_time,
-            lambda out, xi: process.split_prediction(out, xi, st.t_int),  # noqa: B023
+            lambda out, xi, t_int=st.t_int: process.split_prediction(out, xi, t_int),
         )
         post_info = dict(info, eps=eps_hat, guidance_weight=st.beta)
         upd = _call(
@@ -462,7 +467,11 @@ def soft_inpaint(values: torch.Tensor, known: torch.Tensor, until: float = 0.9) 
 
 
 def hard_clamp(values: torch.Tensor, known: torch.Tensor) -> StepCallback:
-    """FlowHOI eq. 24: ``x[known] <- values`` before every evaluation and on the final sample."""
+    """FlowHOI eq. 24: ``x[known] <- values`` before every evaluation and on the final sample.
+
+    Meant for flow matching, whose state approaches the data. In diffusion the state is noisy, so
+    use :func:`impute_clean` for the steps and this only to make the final sample exact.
+    """
     return _Replace(values, known, ("pre", "final"), None)
 
 

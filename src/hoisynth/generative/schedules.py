@@ -130,5 +130,5 @@ class NoiseSchedule:
 
     @classmethod
     def named(cls, name: str, num_steps: int) -> NoiseSchedule:
-        """Schedule ``"cosine"`` or ``"linear"`` with ``num_steps`` steps (see :func:`make_betas`)."""
+        """Named schedule (``"cosine"`` / ``"linear"``) with ``num_steps`` steps, see make_betas."""
         return cls.from_betas(make_betas(name, num_steps))

@@ -233,7 +233,9 @@ class GraspSynthesizer:
             if np.linalg.norm(normal) < 1e-6:
                 normal = _project_perp(np.array([0.0, 1.0, 0.0]), axis)
             normal = _unit(normal)
-            target = center
+            # Thin parts are wrapped around their axis; wide ones are held on the near side.
+            reach = 0.028 if gtype.name in ("power", "hook") else 0.012
+            target = center - normal * max(0.0, float(region.radius) - reach)
             thumbs = [axis, -axis]
         else:
             normal = -axis

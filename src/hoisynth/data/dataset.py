@@ -1,0 +1,311 @@
+"""Training data: stage windows of canonical features, with text and object conditions.
+
+:func:`prepare_features` turns a folder of :class:`HOISequence` files (the synthetic dataset or
+prepared GRAB) into one cache file per feature variant, computed once:
+
+- ``features/<variant>.npz``: per sequence its (T, D) features (all blocks, see
+  :mod:`hoisynth.data.features`), grasp frame, split, texts, object name;
+- ``features/<variant>_stats.npz``: per-stage normalisation statistics (mean, std over real
+  frames of the training split);
+- ``features/bps.npz``: the BPS basis and per-object BPS codes;
+- ``features/text_<encoder>.npz``: text embeddings (pooled + packed float16 tokens).
+
+:class:`HOIStageDataset` serves fixed-length windows of one *stage*:
+
+- ``"grasp"``: frames 0 .. grasp frame (the approach), hands-only blocks, ``grasp_frames`` long;
+- ``"full"``: the whole sequence (grasp then interaction), all blocks, ``full_frames`` long.
+
+Shorter windows are padded at the end (``frame_mask`` False there); longer ones are cropped
+(the grasp window keeps its last frames, which end at the grasp).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from hoisynth._io import atomic_save_npz
+from hoisynth.data.features import FeatureCodec, FeatureConfig
+from hoisynth.data.sequence import HOISequence
+from hoisynth.errors import HoisynthError
+
+TEXT_LEVEL_WEIGHTS = {"detailed": 0.6, "simple": 0.2, "grasp": 0.2}
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """Which window of which feature variant a model is trained on."""
+
+    stage: str = "full"  # "grasp" or "full"
+    grasp_frames: int = 50
+    full_frames: int = 200
+    distance_mode: str = "scalar"
+    num_pca_comps: int = 24
+
+    @property
+    def length(self) -> int:
+        return self.grasp_frames if self.stage == "grasp" else self.full_frames
+
+    def feature_config(self) -> FeatureConfig:
+        return FeatureConfig(
+            distance_mode=self.distance_mode,  # type: ignore[arg-type]
+            num_pca_comps=self.num_pca_comps,
+            include_object=self.stage != "grasp",
+        )
+
+    @property
+    def variant(self) -> str:
+        return f"{self.distance_mode}_pca{self.num_pca_comps}"
+
+
+def _index(directory: Path) -> list[dict]:
+    path = directory / "index.json"
+    if not path.is_file():
+        raise HoisynthError(f"{directory} has no index.json; point --data at a prepared dataset")
+    return json.loads(path.read_text())["sequences"]
+
+
+def hands_only_columns(config: FeatureConfig) -> np.ndarray:
+    """Column ids of the full-variant features that form the hands-only (grasp) variant."""
+    full = FeatureConfig(config.distance_mode, config.num_pca_comps, include_object=True)
+    return np.arange(full.object_dim, full.dim)
+
+
+def prepare_features(
+    directory: str | Path,
+    stage: StageConfig | None = None,
+    hand_model=None,  # noqa: ANN001
+    text_encoder=None,  # noqa: ANN001
+    progress: bool = True,
+) -> Path:
+    """Compute (or reuse) the feature, BPS and text caches of a dataset folder."""
+    from tqdm import tqdm
+
+    from hoisynth.geometry.bps import BPSBasis
+    from hoisynth.geometry.mesh import ObjectMesh
+
+    directory = Path(directory)
+    stage = stage or StageConfig()
+    records = _index(directory)
+    cache = directory / "features"
+    feat_path = cache / f"{stage.variant}.npz"
+    if feat_path.is_file() and (cache / "bps.npz").is_file():
+        return feat_path
+    if hand_model is None:
+        from hoisynth.hands.openhand import OpenHand
+
+        hand_model = OpenHand()
+    full_cfg = FeatureConfig(stage.distance_mode, stage.num_pca_comps, include_object=True)  # type: ignore[arg-type]
+    codec = FeatureCodec(hand_model, full_cfg)
+    basis = BPSBasis.create(num_points=1024, seed=0)
+    features, offsets, grasp_frames, texts, objects, splits = [], [0], [], [], [], []
+    bps_codes: dict[str, np.ndarray] = {}
+    meshes: dict[str, ObjectMesh] = {}
+    for rec in tqdm(records, desc="features", unit="seq", disable=not progress):
+        seq = HOISequence.load(directory / rec["file"])
+        name = seq.object_name
+        if name not in meshes:
+            meshes[name] = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+            bps_codes[name] = basis.encode(meshes[name]).astype(np.float32)
+        f = codec.encode(seq, meshes[name])
+        features.append(f)
+        offsets.append(offsets[-1] + len(f))
+        grasp_frames.append(int(seq.labels.get("grasp_frame", 0)))
+        texts.append(json.dumps(seq.texts))
+        objects.append(name)
+        splits.append(rec["split"])
+    atomic_save_npz(
+        feat_path,
+        features=np.concatenate(features).astype(np.float32),
+        offsets=np.array(offsets, np.int64),
+        grasp_frame=np.array(grasp_frames, np.int64),
+        texts=np.array(texts),
+        object_name=np.array(objects),
+        split=np.array(splits),
+        files=np.array([r["file"] for r in records]),
+        feature_config=np.array(json.dumps(asdict(full_cfg))),
+    )
+    names = sorted(bps_codes)
+    atomic_save_npz(
+        cache / "bps.npz",
+        basis=basis.points.astype(np.float32),
+        radius=np.array(basis.radius),
+        names=np.array(names),
+        codes=np.stack([bps_codes[n] for n in names]),
+    )
+    if text_encoder is not None:
+        prepare_text_cache(directory, text_encoder)
+    return feat_path
+
+
+def prepare_text_cache(directory: str | Path, encoder, batch_size: int = 64) -> Path:  # noqa: ANN001
+    """Embed every distinct text of a prepared dataset once (pooled + packed fp16 tokens)."""
+    from tqdm import tqdm
+
+    directory = Path(directory)
+    feats = sorted((directory / "features").glob("*_pca*.npz"))
+    if not feats:
+        raise HoisynthError(f"{directory} has no feature cache; run prepare_features first")
+    with np.load(feats[0], allow_pickle=False) as z:
+        all_texts = sorted(
+            {t for s in z["texts"] for lvl in json.loads(str(s)).values() for t in lvl}
+        )
+    pooled, packed, lengths = [], [], []
+    for i in tqdm(range(0, len(all_texts), batch_size), desc="texts", disable=False):
+        emb = encoder.encode(all_texts[i : i + batch_size])
+        pooled.append(emb.pooled.numpy())
+        for row in range(emb.tokens.shape[0]):
+            real = emb.tokens[row][emb.mask[row]]
+            packed.append(real.numpy().astype(np.float16))
+            lengths.append(len(real))
+    path = directory / "features" / f"text_{encoder.name}.npz"
+    atomic_save_npz(
+        path,
+        texts=np.array(all_texts),
+        pooled=np.concatenate(pooled).astype(np.float32),
+        tokens=np.concatenate(packed),
+        lengths=np.array(lengths, np.int64),
+        encoder=np.array(encoder.name),
+    )
+    return path
+
+
+class TextTable:
+    """Text embeddings of a dataset, looked up by sentence."""
+
+    def __init__(self, path: Path, max_tokens: int = 64) -> None:
+        with np.load(path, allow_pickle=False) as z:
+            self.texts = [str(t) for t in z["texts"]]
+            self.pooled = torch.as_tensor(z["pooled"])
+            self.tokens = torch.as_tensor(z["tokens"])
+            lengths = z["lengths"]
+        self.offsets = np.concatenate([[0], np.cumsum(lengths)])
+        self.row = {t: i for i, t in enumerate(self.texts)}
+        self.max_tokens = max_tokens
+        self.dim = int(self.pooled.shape[1])
+
+    def get(self, text: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(tokens (L, D), mask (L,), pooled (D,)) with L = ``max_tokens``."""
+        i = self.row[text]
+        real = self.tokens[self.offsets[i] : self.offsets[i + 1]][: self.max_tokens].float()
+        tokens = torch.zeros(self.max_tokens, self.dim)
+        tokens[: len(real)] = real
+        mask = torch.zeros(self.max_tokens, dtype=torch.bool)
+        mask[: len(real)] = True
+        return tokens, mask, self.pooled[i]
+
+
+class HOIStageDataset(Dataset):
+    """Normalised stage windows with their conditions (see the module docstring).
+
+    Items are dicts: ``x`` (L, D) normalised features, ``frame_mask`` (L,) bool, ``object_code``
+    (1024,), ``text_pooled`` (Dt,), ``text_tokens`` (Lt, Dt), ``text_mask`` (Lt,), ``index``.
+    """
+
+    def __init__(
+        self,
+        directory: str | Path,
+        stage: StageConfig,
+        split: str = "train",
+        text_encoder_name: str = "minilm",
+        seed: int = 0,
+    ) -> None:
+        directory = Path(directory)
+        self.stage = stage
+        self.feature_config = stage.feature_config()
+        feat_path = directory / "features" / f"{stage.variant}.npz"
+        if not feat_path.is_file():
+            raise HoisynthError(
+                f"{feat_path} is missing; run `hoisynth data features {directory}` first"
+            )
+        with np.load(feat_path, allow_pickle=False) as z:
+            self._all = z["features"]
+            self._offsets = z["offsets"]
+            self._grasp = z["grasp_frame"]
+            self._texts = [json.loads(str(t)) for t in z["texts"]]
+            self._objects = [str(o) for o in z["object_name"]]
+            splits = z["split"]
+        self.indices = np.flatnonzero(splits == split)
+        if len(self.indices) == 0:
+            raise HoisynthError(f"{directory} has no {split!r} sequences")
+        with np.load(directory / "features" / "bps.npz", allow_pickle=False) as z:
+            self.bps = {
+                str(n): torch.as_tensor(c) for n, c in zip(z["names"], z["codes"], strict=True)
+            }
+        text_path = directory / "features" / f"text_{text_encoder_name}.npz"
+        self.text_table = TextTable(text_path) if text_path.is_file() else None
+        self.columns = (
+            hands_only_columns(self.feature_config)
+            if stage.stage == "grasp"
+            else np.arange(self.feature_config.dim)
+        )
+        stats_path = directory / "features" / f"{stage.variant}_{stage.stage}_stats.npz"
+        if stats_path.is_file():
+            with np.load(stats_path) as z:
+                self.mean, self.std = z["mean"], z["std"]
+        else:
+            self.mean, self.std = self._compute_stats(splits == "train")
+            atomic_save_npz(stats_path, mean=self.mean, std=self.std)
+        self.seed = seed
+        self.epoch = 0
+
+    def _window(self, i: int) -> np.ndarray:
+        f = self._all[self._offsets[i] : self._offsets[i + 1]][:, self.columns]
+        if self.stage.stage == "grasp":
+            g = int(self._grasp[i])
+            f = f[: g + 1][-self.stage.grasp_frames :]
+        return f[: self.stage.length]
+
+    def _compute_stats(self, train_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rows = np.flatnonzero(train_rows)
+        data = np.concatenate([self._window(i) for i in rows])
+        mean = data.mean(0)
+        # Floor the std so near-constant columns (e.g. a static object in the grasp stage)
+        # don't blow up; 1 mm / 1e-3 rad scale.
+        std = np.maximum(data.std(0), 1e-3)
+        return mean.astype(np.float32), std.astype(np.float32)
+
+    def normalize(self, x: np.ndarray | torch.Tensor) -> torch.Tensor:
+        return (torch.as_tensor(x) - torch.as_tensor(self.mean)) / torch.as_tensor(self.std)
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * torch.as_tensor(self.std, dtype=x.dtype) + torch.as_tensor(
+            self.mean, dtype=x.dtype
+        )
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def texts_of(self, item: int) -> dict[str, list[str]]:
+        return self._texts[int(self.indices[item])]
+
+    def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
+        i = int(self.indices[item])
+        window = self._window(i)
+        length = self.stage.length
+        x = torch.zeros(length, len(self.columns))
+        x[: len(window)] = self.normalize(window)
+        mask = torch.zeros(length, dtype=torch.bool)
+        mask[: len(window)] = True
+        out = {
+            "x": x,
+            "frame_mask": mask,
+            "object_code": self.bps[self._objects[i]],
+            "index": torch.tensor(i),
+        }
+        if self.text_table is not None:
+            # Pick a sentence deterministically per (item, epoch) so training is reproducible.
+            rng = np.random.default_rng([self.seed, self.epoch, i])
+            texts = self._texts[i]
+            levels = [lvl for lvl in TEXT_LEVEL_WEIGHTS if texts.get(lvl)]
+            weights = np.array([TEXT_LEVEL_WEIGHTS[lvl] for lvl in levels])
+            level = levels[int(rng.choice(len(levels), p=weights / weights.sum()))]
+            text = texts[level][int(rng.integers(len(texts[level])))]
+            tokens, tmask, pooled = self.text_table.get(text)
+            out.update(text_tokens=tokens, text_mask=tmask, text_pooled=pooled)
+        return out

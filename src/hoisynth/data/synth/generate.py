@@ -1,0 +1,520 @@
+"""The synthetic HOI dataset: the project's embedded default training data.
+
+``generate_dataset`` writes GRAB-like two-hand table-top interactions as :class:`HOISequence`
+files, made kinematically:
+
+1. **Objects** come from :mod:`hoisynth.data.objects` (27 families x 3 sizes) with DiffH2O-style
+   unseen-object split (:func:`~hoisynth.data.objects.object_split`).
+2. **Grasps** are synthesised once per (object, hand, region) by optimisation against the
+   object's signed distance (:mod:`.grasp`) and cached in ``grasps.npz``.
+3. **Motion**: an action plan (:mod:`.choreography`) moves the object; a holding hand follows it
+   rigidly (its grasp in the object frame); free hands move with minimum-jerk segments from a
+   rest pose on the table to a pre-grasp pose (backed off along the approach, fingers
+   pre-shaped), close the fingers, and after the action release and retreat.
+4. **Texts** at three levels (:mod:`hoisynth.data.texts`) and labels (action, hands, family,
+   grasp frame) go with each sequence.
+
+Layout of an output folder::
+
+    DIR/train/000000.npz ...   HOISequence files of the training objects
+    DIR/test/000000.npz ...    sequences of the unseen test objects
+    DIR/index.json             one record per file (split, action, hands, object, frames, quality)
+    DIR/grasps.npz             the synthesised grasps (references for grasp guidance)
+    DIR/config.json            the generator settings (reproducible with the same seed)
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from hoisynth._io import atomic_save_npz, atomic_write_text
+from hoisynth.data.objects import (
+    ProceduralObject,
+    builtin_object,
+    list_builtin_objects,
+    object_split,
+)
+from hoisynth.data.sequence import HandTrack, HOISequence
+from hoisynth.data.synth.choreography import ACTIONS, Choreography, plan_choreography
+from hoisynth.data.synth.grasp import WRAP_KINDS, GraspResult, GraspSynthesizer, choose_grasp_type
+from hoisynth.data.synth.trajectory import PoseTrack, ScalarTrack
+from hoisynth.errors import HoisynthError
+
+GENERATOR_VERSION = 1
+SIDES = ("right", "left")
+#: Where each hand starts, relative to the object's base (object frame before yaw), metres.
+CANONICAL_HAND_FROM = {
+    "right": np.array([0.25, -0.25, 0.05]),
+    "left": np.array([-0.25, -0.25, 0.05]),
+}
+#: Rest position of the wrist on the table, world frame (z is set so the hand clears the table).
+REST_WRIST_XY = {"right": (0.22, -0.30), "left": (-0.22, -0.30)}
+
+
+@dataclass
+class SynthConfig:
+    """Settings of the generator (saved as ``config.json``)."""
+
+    num_train: int = 2000
+    num_test: int = 400
+    seed: int = 0
+    fps: float = 20.0
+    max_frames: int = 200
+    grasp_steps: int = 120
+    grasp_candidates: int = 3
+    workers: int = 2
+    objects: list[str] | None = None  # restrict to these object names (tests)
+    texts_per_level: int = 3
+
+
+@dataclass
+class SequenceSpec:
+    """What one sequence shows (drawn from the seed)."""
+
+    index: int
+    split: str
+    object_name: str
+    action: str
+    active_hands: str
+    seed: int
+
+
+# ---------------------------------------------------------------------------- hands at rest
+def _palm_rotation(synth: GraspSynthesizer, side: str, finger, normal, thumb) -> np.ndarray:  # noqa: ANN001
+    _, n0, f0, t0 = synth.palm_frame(side)
+    src = np.stack([f0, n0, t0], axis=1)
+    dst = np.stack([finger, normal, thumb], axis=1)
+    rot = dst @ np.linalg.inv(src)
+    u, _, vt = np.linalg.svd(rot)
+    return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+
+
+class HandKinematics:
+    """Conversions between wrist world poses and hand-model parameters for one hand model."""
+
+    def __init__(self, hand_model, synth: GraspSynthesizer, library) -> None:  # noqa: ANN001
+        self.hand = hand_model
+        self.synth = synth
+        self.library = library
+        self.j0 = {s: hand_model.rest_joints(s)[0].detach().double().numpy() for s in SIDES}
+        self.relaxed = {s: np.asarray(library("relaxed", s), float) for s in SIDES}
+        self.rest_rotation: dict[str, np.ndarray] = {}
+        self.rest_position: dict[str, np.ndarray] = {}
+        for side in SIDES:
+            finger, normal = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, -1.0])
+            thumb = np.array([-1.0, 0.0, 0.0]) if side == "right" else np.array([1.0, 0.0, 0.0])
+            rot = _palm_rotation(synth, side, finger, normal, thumb)
+            # Lift the wrist so the relaxed hand's lowest point is 5 mm above the table.
+            verts = self.vertices(side, rot, np.zeros(3), self.relaxed[side])
+            x, y = REST_WRIST_XY[side]
+            self.rest_rotation[side] = rot
+            self.rest_position[side] = np.array([x, y, 0.005 - verts[:, 2].min()])
+
+    def project_pose(self, pose: np.ndarray, side: str, num_comps: int = 24) -> np.ndarray:
+        """Project (N, 45) poses onto the model's affine PCA space (mean + first components).
+
+        Ground truth then lies exactly in the space the canonical features use, so encoding
+        and decoding a sequence reproduces it (as GRAB, which is fitted with 24 components).
+        """
+        data = self.hand.model_data(side)
+        comps = data.pca_components[:num_comps].astype(np.float64)
+        centred = np.asarray(pose, np.float64) - data.pca_mean
+        return data.pca_mean + (centred @ np.linalg.pinv(comps)) @ comps
+
+    def vertices(
+        self, side: str, rot: np.ndarray, wrist: np.ndarray, pose: np.ndarray
+    ) -> np.ndarray:
+        orient, transl = self.params(side, rot[None], wrist[None])
+        out = self.hand(
+            torch.as_tensor(orient, dtype=self.hand.dtype),
+            self.hand.encode_hand_pose(torch.as_tensor(pose[None], dtype=self.hand.dtype), side),
+            torch.as_tensor(transl, dtype=self.hand.dtype),
+            side=side,
+        )
+        return out.vertices[0].detach().double().numpy()
+
+    def params(
+        self, side: str, rot: np.ndarray, wrist: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Wrist rotations (N,3,3) and wrist joint positions (N,3) -> (global_orient, transl)."""
+        # forward(): world = R (x - j0) + j0 + transl, so the wrist joint sits at j0 + transl.
+        return Rotation.from_matrix(rot).as_rotvec(), wrist - self.j0[side]
+
+    def grasp_wrist_local(self, grasp: GraspResult) -> tuple[np.ndarray, np.ndarray]:
+        """(rotation, wrist joint position) of a grasp in the object frame."""
+        rot = Rotation.from_rotvec(grasp.global_orient).as_matrix()
+        return rot, self.j0[grasp.side] + grasp.transl
+
+
+# ---------------------------------------------------------------------------- grasp library
+def _region_score(region, hand_from: np.ndarray) -> float:  # noqa: ANN001
+    d = hand_from - np.asarray(region.center)
+    dist = float(np.linalg.norm(d[:2]))
+    d = d / max(np.linalg.norm(d), 1e-9)
+    axis = np.asarray(region.axis, float)
+    if region.kind in WRAP_KINDS:
+        score = float(np.linalg.norm(d - np.dot(d, axis) * axis))
+        score += 0.3 if region.kind == "handle" else 0.0
+    else:
+        score = float(np.dot(axis, d)) + (0.4 if region.kind == "top" else 0.0)
+    return score - 0.8 * dist
+
+
+def handle_yaw(obj: ProceduralObject, side: str) -> float | None:
+    """Yaw (rad) that turns the object's handle toward ``side``'s hand, if it has a vertical one."""
+    for region in obj.grasp_regions:
+        if region.kind == "handle" and abs(region.axis[2]) > 0.9:
+            c = np.asarray(region.center, float)
+            if np.linalg.norm(c[:2]) < 1e-6:
+                return None
+            hand = CANONICAL_HAND_FROM[side]
+            return float(np.arctan2(hand[1], hand[0]) - np.arctan2(c[1], c[0]))
+    return None
+
+
+@dataclass
+class ObjectGrasps:
+    """Grasps of one object: per side, a list of (grasp, yaw of the object it assumes)."""
+
+    name: str
+    by_side: dict[str, list[tuple[GraspResult, float]]] = field(default_factory=dict)
+
+
+def synthesize_object_grasps(
+    name: str, synth: GraspSynthesizer, steps_seed: int = 0, per_side: int = 2
+) -> ObjectGrasps:
+    """Up to ``per_side`` grasps per hand on the best-facing regions of a built-in object."""
+    from hoisynth.geometry.sdf_grid import SDFGrid
+
+    obj = builtin_object(name)
+    mesh = obj.to_object_mesh()
+    sdf = SDFGrid.from_mesh(mesh, resolution=48, padding=0.12)
+    result = ObjectGrasps(name)
+    for side in SIDES:
+        hand_from = CANONICAL_HAND_FROM[side]
+        yaw_h = handle_yaw(obj, side)
+        candidates = []
+        for i, region in enumerate(obj.grasp_regions):
+            if region.kind == "handle" and yaw_h is not None:
+                # Grasped with the object turned so the handle faces the hand.
+                local_from = Rotation.from_euler("z", -yaw_h).apply(hand_from)
+                candidates.append((1.0, i, local_from, yaw_h))
+            else:
+                candidates.append((_region_score(region, hand_from), i, hand_from, 0.0))
+        candidates.sort(key=lambda c: c[0], reverse=True)
+        grasps = []
+        for k, (_, i, local_from, yaw) in enumerate(candidates[:per_side]):
+            region = obj.grasp_regions[i]
+            rng = np.random.default_rng([steps_seed, i, 0 if side == "right" else 1])
+            gtype = choose_grasp_type(region.kind, region.radius, rng)
+            forward = Rotation.from_euler("z", -yaw).apply([0.0, 1.0, 0.0])
+            grasp = synth.synthesize(
+                mesh, sdf, region, side, local_from, gtype, forward=forward, seed=steps_seed + k
+            )
+            if grasp.max_penetration <= 0.003 and grasp.fingers_in_contact >= 2:
+                grasps.append((grasp, yaw))
+        if not grasps:  # keep the best effort rather than no grasp at all
+            region = obj.grasp_regions[candidates[0][1]]
+            gtype = choose_grasp_type(region.kind, region.radius, np.random.default_rng(1))
+            grasp = synth.synthesize(mesh, sdf, region, side, candidates[0][2], gtype, seed=99)
+            grasps.append((grasp, candidates[0][3]))
+        result.by_side[side] = grasps
+    return result
+
+
+# ---------------------------------------------------------------------------- one sequence
+def _blend_pose(
+    value: np.ndarray, relaxed: np.ndarray, open_: np.ndarray, grasp: np.ndarray
+) -> np.ndarray:
+    """Finger poses (N,45) for shape values in [0, 2]: 0 relaxed, 1 pre-shaped open, 2 grasp."""
+    v = value[:, None]
+    low = relaxed + np.clip(v, 0, 1) * (open_ - relaxed)
+    return np.where(v <= 1.0, low, open_ + np.clip(v - 1.0, 0, 1) * (grasp - open_))
+
+
+def compose_sequence(
+    spec: SequenceSpec,
+    obj: ProceduralObject,
+    grasps: ObjectGrasps,
+    kin: HandKinematics,
+    config: SynthConfig,
+) -> HOISequence:
+    """Build one sequence from its spec (deterministic given ``spec.seed``)."""
+    from hoisynth.data.texts import TextLabels, generate_texts
+
+    rng = np.random.default_rng(spec.seed)
+    holders = ["right", "left"] if spec.active_hands == "both" else [spec.active_hands]
+    if spec.action == "pass":
+        holders = [spec.active_hands, "left" if spec.active_hands == "right" else "right"]
+    # Pick each holder's grasp; the first holder's grasp fixes the object's yaw.
+    chosen: dict[str, GraspResult] = {}
+    yaw = None
+    for side in holders:
+        options = grasps.by_side[side]
+        if yaw is not None:  # the second hand must agree with the yaw already chosen
+            same = [g for g in options if abs(g[1] - yaw) < 1e-6]
+            options = same or [g for g in options if g[0].region_kind != "handle"] or options
+        grasp, g_yaw = options[int(rng.integers(len(options)))]
+        chosen[side] = grasp
+        yaw = g_yaw if yaw is None else yaw
+    yaw = float(yaw or 0.0) + float(rng.normal(0.0, 0.12))
+    start = np.array([rng.uniform(-0.06, 0.06), rng.uniform(0.0, 0.08), 0.0])
+    height = float(obj.mesh.bounds[1][2])
+    plan: Choreography = plan_choreography(spec.action, spec.active_hands, start, height, rng)
+    fps = config.fps
+    n = min(int(np.ceil(plan.duration * fps)) + 1, config.max_frames)
+    times = np.arange(n) / fps
+    yaw_rot = Rotation.from_euler("z", yaw)
+    obj_pos, obj_rot = plan.object_track.sample(times)
+    obj_rot = obj_rot * yaw_rot
+
+    def attached(side: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rot_l, wrist_l = kin.grasp_wrist_local(chosen[side])
+        p, r = plan.object_track.sample(np.atleast_1d(t))
+        r = r * yaw_rot
+        return r.as_matrix() @ rot_l, p + r.apply(wrist_l)
+
+    hands: dict[str, HandTrack] = {}
+    for side in SIDES:
+        rest_rot = Rotation.from_matrix(kin.rest_rotation[side])
+        rest_pos = kin.rest_position[side] + rng.normal(0.0, 0.01, 3) * np.array([1, 1, 0])
+        holds = plan.holds_of(side)
+        wrist_track = PoseTrack().add(0.0, rest_pos, rest_rot)
+        shape = ScalarTrack().add(0.0, 0.0)
+        hold_mask = np.zeros(n, dtype=bool)
+        grasp = chosen.get(side)
+        for hold in holds:
+            approach = np.asarray(grasp.approach, float)
+            r_s, p_s = attached(side, hold.start)
+            r_world = r_s[0]
+            approach_w = r_world @ (
+                Rotation.from_rotvec(grasp.global_orient).as_matrix().T @ approach
+            )
+            pre_t = max(hold.start - rng.uniform(0.3, 0.45), 0.05)
+            move_t = max(pre_t - rng.uniform(0.6, 0.9), 0.0)
+            back = -0.06 * approach_w + np.array([0.0, 0.0, 0.02])
+            wrist_track.hold(move_t)
+            wrist_track.add(pre_t, p_s[0] + back, Rotation.from_matrix(r_world))
+            wrist_track.add(hold.start, p_s[0], Rotation.from_matrix(r_world))
+            shape.add(move_t, 0.0).add(pre_t, 1.0).add(hold.start, 2.0)
+            # While holding the hand follows the object; resume the free track at release.
+            r_e, p_e = attached(side, hold.end)
+            wrist_track.add(hold.end, p_e[0], Rotation.from_matrix(r_e[0]))
+            approach_e = r_e[0] @ (
+                Rotation.from_rotvec(grasp.global_orient).as_matrix().T @ approach
+            )
+            off_t = hold.end + rng.uniform(0.25, 0.4)
+            wrist_track.add(
+                off_t,
+                p_e[0] - 0.06 * approach_e + np.array([0, 0, 0.03]),
+                Rotation.from_matrix(r_e[0]),
+            )
+            wrist_track.add(off_t + rng.uniform(0.6, 0.9), rest_pos, rest_rot)
+            shape.add(hold.end, 2.0).add(off_t, 1.0).add(off_t + 0.5, 0.0)
+            hold_mask |= (times >= hold.start) & (times <= hold.end)
+        pos, rot = wrist_track.sample(times)
+        rot_m = rot.as_matrix()
+        if hold_mask.any():
+            r_h, p_h = attached(side, times[hold_mask])
+            rot_m[hold_mask], pos[hold_mask] = r_h, p_h
+        relaxed = kin.relaxed[side]
+        if grasp is not None and holds:
+            pose = _blend_pose(shape.sample(times), relaxed, grasp.open_pose, grasp.hand_pose)
+        else:  # idle hand: relaxed with a little finger drift
+            drift = 0.03 * np.sin(times[:, None] * rng.uniform(0.5, 1.5) + rng.uniform(0, 6, 45))
+            pose = relaxed[None] + drift * (np.abs(relaxed[None]) > 1e-3)
+        pose = kin.project_pose(pose, side)
+        orient, transl = kin.params(side, rot_m, pos)
+        hands[side] = HandTrack(
+            global_orient=orient.astype(np.float32),
+            hand_pose=pose.astype(np.float32),
+            transl=transl.astype(np.float32),
+        )
+
+    grasp_frame = int(round(plan.grasp_time * fps))
+    display = obj.name.replace("_", " ")
+    size, family = obj.size_name, obj.family.replace("_", " ")
+    display = f"{size} {family}" if size != "medium" else family
+    text_labels = TextLabels(
+        object_name=display, action=spec.action, plan=plan.steps, hands=spec.active_hands,
+        object_family=obj.family,
+    )  # fmt: skip
+    texts = generate_texts(text_labels, rng, n=config.texts_per_level)
+    labels = {
+        "action": spec.action,
+        "active_hands": spec.active_hands,
+        "hands_used": "both" if spec.action == "pass" else spec.active_hands,
+        "object_family": obj.family,
+        "object_size": obj.size_name,
+        "grasp_frame": grasp_frame,
+        "grasp_types": {s: g.grasp_type for s, g in chosen.items()},
+        "hold_frames": {
+            h.side: [int(np.ceil(h.start * fps)), min(int(np.floor(h.end * fps)), n - 1)]
+            for h in plan.holds
+        },
+        **{f"detail_{k}": v for k, v in plan.details.items()},
+    }
+    return HOISequence(
+        fps=fps,
+        object_name=obj.name,
+        object_vertices=np.asarray(obj.mesh.vertices, np.float32),
+        object_faces=np.asarray(obj.mesh.faces, np.int64),
+        object_transl=obj_pos.astype(np.float32),
+        object_orient=obj_rot.as_rotvec().astype(np.float32),
+        hands=hands,
+        hand_model=kin.hand.name,
+        texts=texts,
+        labels=labels,
+        metadata={"generator": "hoisynth.synth", "generator_version": GENERATOR_VERSION,
+                  "seed": int(spec.seed), "split": spec.split},
+    )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------- the dataset
+def draw_specs(config: SynthConfig) -> list[SequenceSpec]:
+    """The list of sequences to make (objects, actions, hands), deterministic per seed."""
+    split = object_split()
+    names = set(config.objects) if config.objects else None
+    pools = {
+        part: [n for n in split[part] if names is None or n in names] for part in ("train", "test")
+    }
+    rng = np.random.default_rng(config.seed)
+    specs = []
+    for part, count in (("train", config.num_train), ("test", config.num_test)):
+        if count and not pools[part]:
+            raise HoisynthError(
+                f"no {part} objects among {sorted(names or [])}; add one from that split"
+            )
+        for i in range(count):
+            name = str(pools[part][int(rng.integers(len(pools[part])))])
+            obj = builtin_object(name)
+            action = str(rng.choice(ACTIONS))
+            if obj.two_handed:
+                hands = "both"
+                if action == "pass":
+                    action = "lift_place"
+            else:
+                r = rng.random()
+                hands = "right" if r < 0.45 else "left" if r < 0.8 else "both"
+                if hands == "both" and (obj.size_m < 0.1 or action == "pass"):
+                    hands = "right" if rng.random() < 0.55 else "left"
+            specs.append(SequenceSpec(i, part, name, action, hands, int(rng.integers(2**31))))
+    return specs
+
+
+_WORKER: dict[str, object] = {}
+
+
+def _worker_init(config: SynthConfig) -> None:
+    from hoisynth.hands.openhand import OpenHand, openhand_pose
+
+    torch.set_num_threads(1)
+    hand = OpenHand(flat_hand_mean=True)
+    synth = GraspSynthesizer(hand, openhand_pose, config.grasp_steps, config.grasp_candidates)
+    _WORKER.update(hand=hand, synth=synth, kin=HandKinematics(hand, synth, openhand_pose),
+                   config=config)  # fmt: skip
+
+
+def _worker_grasps(name: str) -> ObjectGrasps:
+    return synthesize_object_grasps(name, _WORKER["synth"])  # type: ignore[arg-type]
+
+
+def _worker_sequence(job: tuple[SequenceSpec, ObjectGrasps, str]) -> dict[str, object]:
+    spec, grasps, out_path = job
+    seq = compose_sequence(spec, builtin_object(spec.object_name), grasps, _WORKER["kin"],
+                           _WORKER["config"])  # type: ignore[arg-type]  # fmt: skip
+    seq.save(out_path)
+    return {
+        "file": str(Path(out_path).relative_to(Path(out_path).parents[1])),
+        "split": spec.split,
+        "object": spec.object_name,
+        "action": spec.action,
+        "active_hands": spec.active_hands,
+        "frames": seq.num_frames,
+        "grasp_frame": seq.labels["grasp_frame"],
+    }
+
+
+def _pool(config: SynthConfig):  # noqa: ANN202
+    if config.workers <= 1:
+        _worker_init(config)
+        return None
+    return mp.get_context("spawn").Pool(config.workers, _worker_init, (config,))
+
+
+def save_grasps(path: Path, grasps: dict[str, ObjectGrasps]) -> None:
+    """All grasps as flat arrays (object frame), usable as grasp-guidance references."""
+    rows = [
+        (name, side, g, yaw)
+        for name, og in sorted(grasps.items())
+        for side, items in og.by_side.items()
+        for g, yaw in items
+    ]
+    atomic_save_npz(
+        path,
+        object_name=np.array([r[0] for r in rows]),
+        side=np.array([r[1] for r in rows]),
+        grasp_type=np.array([r[2].grasp_type for r in rows]),
+        region_kind=np.array([r[2].region_kind for r in rows]),
+        yaw=np.array([r[3] for r in rows]),
+        global_orient=np.stack([r[2].global_orient for r in rows]),
+        transl=np.stack([r[2].transl for r in rows]),
+        hand_pose=np.stack([r[2].hand_pose for r in rows]),
+        open_pose=np.stack([r[2].open_pose for r in rows]),
+        approach=np.stack([r[2].approach for r in rows]),
+        max_penetration=np.array([r[2].max_penetration for r in rows]),
+        fingers_in_contact=np.array([r[2].fingers_in_contact for r in rows]),
+    )
+
+
+def generate_dataset(
+    out_dir: str | Path, config: SynthConfig | None = None, progress: bool = True
+) -> Path:
+    """Generate the dataset into ``out_dir`` (see the module docstring for the layout)."""
+    from tqdm import tqdm
+
+    config = config or SynthConfig()
+    out = Path(out_dir)
+    if (out / "index.json").exists():
+        raise HoisynthError(
+            f"{out} already holds a dataset (index.json); pass an empty --out folder"
+        )
+    specs = draw_specs(config)
+    names = sorted({s.object_name for s in specs})
+    unknown = set(names) - set(list_builtin_objects())
+    if unknown:
+        raise HoisynthError(f"unknown objects {sorted(unknown)}; see `hoisynth objects list`")
+    t0 = time.time()
+    pool = _pool(config)
+    try:
+        mapper = pool.imap if pool is not None else map
+        grasps = {}
+        for og in tqdm(mapper(_worker_grasps, names), total=len(names), desc="grasps",
+                       unit="obj", disable=not progress):  # fmt: skip
+            grasps[og.name] = og
+        jobs = [
+            (s, grasps[s.object_name], str(out / s.split / f"{s.index:06d}.npz")) for s in specs
+        ]
+        records = list(tqdm(mapper(_worker_sequence, jobs), total=len(jobs), desc="sequences",
+                            unit="seq", disable=not progress))  # fmt: skip
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    save_grasps(out / "grasps.npz", grasps)
+    atomic_write_text(out / "config.json", json.dumps(asdict(config), indent=2))
+    index = {
+        "version": GENERATOR_VERSION,
+        "seconds": round(time.time() - t0, 1),
+        "sequences": records,
+    }
+    atomic_write_text(out / "index.json", json.dumps(index, indent=1))
+    return out

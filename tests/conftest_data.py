@@ -1,0 +1,27 @@
+"""A tiny synthetic dataset shared by the data, feature and model tests (built once per session)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hoisynth.data.synth.generate import SynthConfig, generate_dataset
+
+#: One training object and one unseen-object test object (see ``object_split``).
+TINY_OBJECTS = ["glass_medium", "cylinder_medium"]
+
+
+def tiny_config(num_train: int = 6, num_test: int = 2) -> SynthConfig:
+    return SynthConfig(
+        num_train=num_train,
+        num_test=num_test,
+        seed=3,
+        workers=1,
+        objects=TINY_OBJECTS,
+        grasp_steps=60,
+        grasp_candidates=2,
+        texts_per_level=2,
+    )
+
+
+def make_tiny_dataset(root: Path) -> Path:
+    return generate_dataset(root / "tiny", tiny_config(), progress=False)
