@@ -19,3 +19,17 @@ def tiny_dataset(tmp_path_factory):
     from conftest_data import make_tiny_dataset
 
     return make_tiny_dataset(tmp_path_factory.mktemp("synth"))
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tiny_dataset, tmp_path_factory):
+    """Both stages of the default preset, trained for a few steps on the tiny dataset."""
+    from hoisynth.training.two_stage import train_two_stage
+
+    out = tmp_path_factory.mktemp("model") / "tiny"
+    overrides = [
+        "max_steps=40", "batch_size=4", "progress=false", "ckpt_every=40", "warmup_steps=5",
+        "backbone_overrides.dim=32", "backbone_overrides.ff_dim=64",
+        "backbone_overrides.num_layers=1", "ema_decay=0.9",
+    ]  # fmt: skip
+    return train_two_stage("default", tiny_dataset, out, overrides)

@@ -31,6 +31,15 @@ from hoisynth.training.config import _merge
 from hoisynth.training.trainer import resolve_precision
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # Tiny models: one thread avoids thread-sync stalls when other jobs share the 2 cores.
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def tiny_config(**overrides) -> TrainConfig:
     base = {
         "name": "tiny",
@@ -223,14 +232,18 @@ def test_presets_exist_and_follow_the_papers():
     assert f.alignment_config().enabled and f.alignment_config().weight == 0.1
     assert f.data.feature_dim == 117 and f.max_steps == 200_000 and f.lr_decay == "linear"
     assert TrainConfig.from_preset("flowhoi-grasp").max_steps == 500_000
-    for name, preset in PRESETS.items():
+    for name in PRESETS:
         cfg = TrainConfig.from_preset(name)
         assert cfg.data.feature_dim == cfg.data.feature_config().dim, name
         assert cfg.data.feature_config().include_object == (cfg.data.stage == "full")
         if name.endswith("-cpu"):
             assert cfg.backbone.endswith("-tiny") and cfg.max_steps <= 500
     assert FeatureConfig(include_object=True).dim == 117
-    assert TrainConfig.from_preset("default") == TrainConfig.from_preset("single-stage-cpu")
+    from hoisynth.training.config import TWO_STAGE_PRESETS
+
+    for grasp_name, full_name in TWO_STAGE_PRESETS.values():
+        assert TrainConfig.from_preset(grasp_name).data.stage == "grasp"
+        assert TrainConfig.from_preset(full_name).data.stage == "full"
     over = TrainConfig.from_preset("flowhoi-grasp-cpu", lr=1e-3, **{"data.path": "d"})
     assert over.lr == 1e-3 and over.data.path == "d" and over.data.stage == "grasp"
 

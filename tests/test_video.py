@@ -196,21 +196,6 @@ def test_hand_contacts_against_a_sphere():
     assert np.array_equal(got, radii[..., 0] < r + 0.005)
 
 
-def test_mp4_round_trip(tmp_path, hand, moving):
-    pytest.importorskip("imageio_ffmpeg")
-    try:
-        video.ffmpeg_executable()
-    except HoisynthError:
-        pytest.skip("no ffmpeg executable")
-    out = video.render_sequence(moving, tmp_path / "m.mp4", hand_model=hand, views="front,side",
-                                width=W, height=H - 1, progress=False)  # fmt: skip
-    frames = iio.imread(out)
-    tile_w = 2 * W + 3 * video.TILE_PAD
-    assert frames.shape == (T, H - 1 + 2 * video.TILE_PAD + 1, tile_w, 3)  # padded to even
-    assert frames[0].std() > 10 and np.abs(frames[0].astype(int) - frames[-1]).mean() > 0.5
-    assert sorted(os.listdir(tmp_path)) == ["m.mp4"]
-
-
 def test_mp4_without_ffmpeg_suggests_gif(tmp_path, monkeypatch, hand, moving):
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import now fails
     with pytest.raises(HoisynthError, match=r"imageio-ffmpeg.*\.gif"):

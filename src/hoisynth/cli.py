@@ -104,6 +104,20 @@ def bench_geometry(
     typer.echo(format_table(rows))
 
 
+@bench_app.command("sampling")
+@user_errors
+def bench_sampling(
+    backbone: Annotated[str, typer.Option(help="Backbone preset to time.")] = "dit-tiny",
+    frames: Annotated[int, typer.Option(help="Frames per sequence.")] = 200,
+    device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
+) -> None:
+    """Network evaluations and seconds per sequence of DDPM-1000, DDIM-50, Euler-50, Heun-10."""
+    from hoisynth.generative.bench import format_sampling_table, run_sampling_benchmark
+
+    rows = run_sampling_benchmark(backbone=backbone, frames=frames, device=device)
+    typer.echo(format_sampling_table(rows, backbone))
+
+
 # ---------------------------------------------------------------- hands
 @hands_app.command("render")
 @user_errors
@@ -206,6 +220,30 @@ def objects_export(
 
 
 # ---------------------------------------------------------------- sequences
+@app.command()
+@user_errors
+def render(
+    sequence: Annotated[Path, typer.Argument(help="HOISequence .npz file.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help=".gif, .mp4 or .png (key-frame strip).")],
+    views: Annotated[
+        str, typer.Option(help="Comma-separated: front, top, side, back, left.")
+    ] = "front",
+    fps: Annotated[float | None, typer.Option(help="Playback rate (default: real time).")] = None,
+    time_coding: Annotated[
+        bool, typer.Option(help="PNG: overlay key frames, lighter = earlier.")
+    ] = False,
+    stride: Annotated[int, typer.Option(help="Render every k-th frame.")] = 1,
+    width: Annotated[int, typer.Option(help="Width of each view in pixels.")] = 320,
+    height: Annotated[int, typer.Option(help="Height of each view in pixels.")] = 240,
+) -> None:
+    """Render a sequence offscreen to a video, GIF or key-frame strip (no GPU, no display)."""
+    from hoisynth.viz.video import render_file
+
+    path = render_file(sequence, out, views=views, fps=fps, time_coding=time_coding,
+                       stride=stride, width=width, height=height)  # fmt: skip
+    typer.echo(f"wrote {path}")
+
+
 @seq_app.command("info")
 @user_errors
 def seq_info(path: Annotated[Path, typer.Argument(help="HOISequence .npz file.")]) -> None:
@@ -218,6 +256,149 @@ def seq_info(path: Annotated[Path, typer.Argument(help="HOISequence .npz file.")
     for level, texts in seq.texts.items():
         for text in texts:
             typer.echo(f"  [{level}] {text}")
+
+
+# ---------------------------------------------------------------- training
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+@user_errors
+def train(
+    ctx: typer.Context,
+    config: Annotated[Path | None, typer.Option(help="TrainConfig JSON file.")] = None,
+    preset: Annotated[
+        str | None, typer.Option(help="Preset name (see --list-presets), e.g. default.")
+    ] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Run folder.")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue the run in --out exactly.")] = False,
+    data: Annotated[Path | None, typer.Option(help="Dataset folder (sets data.path).")] = None,
+    list_presets: Annotated[bool, typer.Option(help="Print the preset names and exit.")] = False,
+) -> None:
+    """Train a stage model; extra KEY=VALUE arguments override config fields (e.g. lr=3e-4).
+
+    Runs data-parallel by itself under torchrun (gloo on CPU, NCCL on GPU).
+    """
+    from hoisynth.training import train_command
+    from hoisynth.training.config import list_presets as presets
+
+    if list_presets:
+        typer.echo("\n".join(presets()))
+        return
+    from hoisynth.training.config import TWO_STAGE_PRESETS
+
+    overrides = list(ctx.args)
+    if preset in TWO_STAGE_PRESETS:
+        from hoisynth.training.two_stage import train_two_stage
+
+        folder = train_two_stage(preset, data, out or Path("runs") / preset, overrides, resume)
+        typer.echo(f"trained both stages into {folder} (use it with --checkpoint {folder})")
+        return
+    if data is not None:
+        overrides.append(f"data.path={data}")
+    result = train_command(config, preset, resume, out, overrides)
+    typer.echo(f"finished: {result}")
+
+
+# ---------------------------------------------------------------- generation
+def _read_prompts(path: Path) -> list[tuple[str, str | None]]:
+    """Lines of a prompts file: ``TEXT`` or ``OBJECT<TAB>TEXT`` (blank lines and # comments skipped)."""
+    if not path.is_file():
+        raise HoisynthError(f"prompts file {path} not found")
+    rows = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        obj, _, text = line.partition("\t")
+        rows.append((text, obj) if text else (obj, None))
+    if not rows:
+        raise HoisynthError(f"prompts file {path} holds no prompts; write one per line")
+    return rows
+
+
+@app.command()
+@user_errors
+def generate(
+    text: Annotated[
+        str | None, typer.Argument(help="What the person does with the object.")
+    ] = None,
+    object_: Annotated[
+        str,
+        typer.Option("--object", help="Mesh file (.obj/.ply/.stl/.glb) or built-in object name."),
+    ] = "mug_medium",
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the samples.")] = Path("out"),
+    num_samples: Annotated[int, typer.Option(help="Samples per prompt.")] = 1,
+    seed: Annotated[int, typer.Option(help="Random seed (same seed, same motion).")] = 0,
+    sampler: Annotated[
+        str | None, typer.Option(help="flow, euler, heun, midpoint (flow models); ddpm, ddim.")
+    ] = None,
+    steps: Annotated[int | None, typer.Option(help="Sampling steps per stage.")] = None,
+    guidance_scale: Annotated[float, typer.Option(help="Classifier-free guidance scale.")] = 2.5,
+    grasp_ref: Annotated[
+        Path | None, typer.Option(help="Reference grasp (.npz/.json) for grasp guidance.")
+    ] = None,
+    grasp_guidance_scale: Annotated[float, typer.Option(help="Grasp-guidance strength.")] = 2.0,
+    join: Annotated[
+        str, typer.Option(help="auto, impute (DiffH2O) or inpaint (FlowHOI).")
+    ] = "auto",
+    frames: Annotated[int | None, typer.Option(help="Total frames (default: typical).")] = None,
+    checkpoint: Annotated[
+        str, typer.Option(help="'default' or a model folder with grasp/, full/, bps.npz.")
+    ] = "default",
+    prompts: Annotated[
+        Path | None, typer.Option(help="File of prompts (one per line, or OBJECT<TAB>TEXT).")
+    ] = None,
+    no_postprocess: Annotated[bool, typer.Option(help="Skip the light post-processing.")] = False,
+    html: Annotated[bool, typer.Option(help="Also write a viewer page (index.html).")] = True,
+) -> None:
+    """Generate hand-object motion from text for an object mesh (or a built-in object)."""
+    import json
+    import time
+
+    from hoisynth._io import atomic_write_text
+    from hoisynth.pipeline import GenerationConfig, GraspReference, HOIPipeline, summarize
+
+    if text is None and prompts is None:
+        raise HoisynthError(
+            'give a prompt, e.g. hoisynth generate "The person lifts the mug." --out DIR'
+        )
+    jobs = _read_prompts(prompts) if prompts else [(text, None)]
+    reference = GraspReference.load(grasp_ref) if grasp_ref else None
+    t0 = time.perf_counter()
+    pipe = HOIPipeline.from_pretrained(checkpoint)
+    load_s = time.perf_counter() - t0
+    config = GenerationConfig(
+        sampler=sampler, steps=steps, guidance_scale=guidance_scale, join=join,
+        grasp_guidance_scale=grasp_guidance_scale, num_frames=frames,
+        postprocess=not no_postprocess,
+    )  # fmt: skip
+    results = []
+    for k, (prompt, obj) in enumerate(jobs):
+        t1 = time.perf_counter()
+        seqs = pipe.generate(prompt, obj or object_, num_samples, seed + k, config, reference)
+        results.append((prompt, obj or object_, seqs, time.perf_counter() - t1))
+    # Everything is generated and validated before the first file is written.
+    summary = {"checkpoint": checkpoint, "model_load_seconds": round(load_s, 3), "prompts": []}
+    written = []
+    for k, (prompt, obj, seqs, seconds) in enumerate(results):
+        entry = {"text": prompt, "object": obj, "seed": seed + k, "sampler": sampler or "default",
+                 "steps": steps, "guidance_scale": guidance_scale, "seconds": round(seconds, 3),
+                 "samples": []}  # fmt: skip
+        for b, (seq, figures) in enumerate(
+            zip(seqs, summarize(seqs, pipe.hand_model), strict=True)
+        ):
+            name = f"sample_{k:03d}_{b:02d}.npz" if len(jobs) > 1 else f"sample_{b:02d}.npz"
+            seq.save(out / name)
+            written.append(out / name)
+            entry["samples"].append({"file": name, **figures})
+        summary["prompts"].append(entry)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    if html:
+        try:
+            from hoisynth.viz.web.export import export_html
+        except ImportError:  # viewer not installed in this build
+            export_html = None
+        if export_html is not None:
+            export_html([seq for _, _, seqs, _ in results for seq in seqs], out / "index.html")
+    typer.echo(f"wrote {len(written)} samples to {out} ({time.perf_counter() - t0:.1f} s)")
 
 
 # ---------------------------------------------------------------- datasets
@@ -249,6 +430,31 @@ def data_synth(
     )
     path = generate_dataset(out, config)
     typer.echo(f"wrote {num + num_test} sequences to {path}")
+
+
+@data_app.command("prepare-grab")
+@user_errors
+def data_prepare_grab(
+    grab_dir: Annotated[Path, typer.Option(help="GRAB folder (with grab/s1 ... and tools/).")],
+    mano_dir: Annotated[
+        Path | None, typer.Option(envvar="HOISYNTH_MANO_DIR", help="Folder with MANO_*.pkl.")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the HOISequence files.")],
+    annotations: Annotated[
+        Path | None, typer.Option(help="DiffH2O annotation folder or grab_annotations.csv.")
+    ] = None,
+    fps: Annotated[float, typer.Option(help="Target frame rate (20 or 30).")] = 30.0,
+    mirror: Annotated[bool, typer.Option(help="Add left/right mirrored copies.")] = True,
+) -> None:
+    """Convert raw GRAB sequences to HOISequence files with DiffH2O texts and splits."""
+    from hoisynth.data.grab import prepare_grab
+
+    result = prepare_grab(grab_dir, mano_dir, annotations, out, fps=fps, mirror=mirror)
+    for warning in result.warnings:
+        typer.echo(f"warning: {warning}", err=True)
+    typer.echo(
+        f"wrote {len(result.written)} sequences ({len(result.skipped)} already there) to {out}"
+    )
 
 
 @data_app.command("stats")

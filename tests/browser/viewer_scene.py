@@ -85,7 +85,7 @@ def reach_sequence(
 
     l_pose = openhand_pose("flat", "left")
     # Left hand: palm down (rotate the +y palm normal to -z), resting on the table at +x.
-    l_orient = np.array([np.pi / 2, 0.0, 0.0])
+    l_orient = np.array([-np.pi / 2, 0.0, 0.0])
     l_rest = _forward(l_orient, l_pose, np.zeros(3), "left")
     l_transl = np.array([0.22 - l_rest[:, 0].mean(), -0.12 - l_rest[:, 1].mean(), 0.004])
     l_transl[2] -= l_rest[:, 2].min()

@@ -133,7 +133,7 @@ def prepare_features(
     names = sorted(bps_codes)
     atomic_save_npz(
         cache / "bps.npz",
-        basis=basis.points.astype(np.float32),
+        basis=np.asarray(basis.points, np.float64),
         radius=np.array(basis.radius),
         names=np.array(names),
         codes=np.stack([bps_codes[n] for n in names]),
@@ -252,7 +252,27 @@ class HOIStageDataset(Dataset):
             self.mean, self.std = self._compute_stats(splits == "train")
             atomic_save_npz(stats_path, mean=self.mean, std=self.std)
         self.seed = seed
-        self.epoch = 0
+        self.fps = (
+            float(json.loads((directory / "config.json").read_text()).get("fps", 20.0))
+            if (directory / "config.json").is_file()
+            else 20.0
+        )
+
+    def data_info(self) -> dict[str, object]:
+        """What a checkpoint must remember to sample: normalisation and typical lengths."""
+        lengths = np.diff(self._offsets)[self.indices]
+        grasp = self._grasp[self.indices] + 1
+        return {
+            "fps": self.fps,
+            "normalization": {
+                "mean": self.mean.tolist(),
+                "std": self.std.tolist(),
+                "median_frames": int(np.median(np.minimum(lengths, self.stage.full_frames))),
+                "median_grasp_frames": int(np.median(np.minimum(grasp, self.stage.grasp_frames))),
+                "stage": self.stage.stage,
+                "variant": self.stage.variant,
+            },
+        }
 
     def _window(self, i: int) -> np.ndarray:
         f = self._all[self._offsets[i] : self._offsets[i + 1]][:, self.columns]
@@ -284,7 +304,11 @@ class HOIStageDataset(Dataset):
     def texts_of(self, item: int) -> dict[str, list[str]]:
         return self._texts[int(self.indices[item])]
 
+    #: The trainer's sampler passes ``item + epoch * len(self)`` so captions vary per epoch.
+    epoch_indexed = True
+
     def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
+        epoch, item = divmod(int(item), len(self.indices))
         i = int(self.indices[item])
         window = self._window(i)
         length = self.stage.length
@@ -300,7 +324,7 @@ class HOIStageDataset(Dataset):
         }
         if self.text_table is not None:
             # Pick a sentence deterministically per (item, epoch) so training is reproducible.
-            rng = np.random.default_rng([self.seed, self.epoch, i])
+            rng = np.random.default_rng([self.seed, epoch, i])
             texts = self._texts[i]
             levels = [lvl for lvl in TEXT_LEVEL_WEIGHTS if texts.get(lvl)]
             weights = np.array([TEXT_LEVEL_WEIGHTS[lvl] for lvl in levels])
@@ -309,3 +333,24 @@ class HOIStageDataset(Dataset):
             tokens, tmask, pooled = self.text_table.get(text)
             out.update(text_tokens=tokens, text_mask=tmask, text_pooled=pooled)
         return out
+
+
+def dataset_from_config(data_config) -> HOIStageDataset:  # noqa: ANN001 - training DataConfig
+    """The ``"folder"`` data source of :mod:`hoisynth.training`: a prepared dataset folder."""
+    if not data_config.path:
+        raise HoisynthError("data.path is not set; pass the dataset folder (e.g. --data DIR)")
+    stage = StageConfig(
+        stage=data_config.stage,
+        grasp_frames=data_config.num_frames if data_config.stage == "grasp" else 50,
+        full_frames=data_config.num_frames if data_config.stage == "full" else 200,
+        distance_mode=data_config.distance_mode,
+        num_pca_comps=data_config.num_pca_comps,
+    )
+    directory = Path(data_config.path)
+    if not (directory / "features" / f"{stage.variant}.npz").is_file():
+        from hoisynth.text import get_text_encoder
+
+        prepare_features(directory, stage, text_encoder=get_text_encoder(data_config.text_encoder))
+    return HOIStageDataset(
+        directory, stage, split=data_config.split, text_encoder_name=data_config.text_encoder
+    )

@@ -55,6 +55,31 @@ class DatasetStats:
     per_split: dict[str, dict[str, float]] = field(default_factory=dict)
 
 
+def hand_object_distances(
+    seq: HOISequence,
+    hand_model,  # noqa: ANN001
+    frames: np.ndarray,
+    sdf=None,  # noqa: ANN001 - optional SDFGrid of the object in its own frame
+) -> dict[str, np.ndarray]:
+    """Signed distance (m, negative inside) of every hand vertex to the object: side -> (N, V)."""
+    from hoisynth.geometry.mesh import ObjectMesh
+    from hoisynth.geometry.sdf_grid import SDFGrid
+
+    if sdf is None:
+        mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+        sdf = SDFGrid.from_mesh(mesh, resolution=64, padding=0.02)
+    outputs = seq.hand_outputs(hand_model, frames=frames)
+    rot = seq.object_rotations()[frames]  # (N, 3, 3)
+    trans = np.asarray(seq.object_transl, np.float64)[frames]
+    out = {}
+    for side, hand_out in outputs.items():
+        verts = hand_out.vertices.detach().double().numpy()  # (N, V, 3)
+        local = np.einsum("nji,nvj->nvi", rot, verts - trans[:, None])
+        with torch.no_grad():
+            out[side] = sdf.query(torch.as_tensor(local, dtype=torch.float32)).double().numpy()
+    return out
+
+
 def sequence_quality(
     seq: HOISequence,
     hand_model,  # noqa: ANN001
@@ -64,26 +89,15 @@ def sequence_quality(
     sdf=None,  # noqa: ANN001 - optional SDFGrid of the object in its own frame
 ) -> SequenceQuality:
     """Penetration and contact of ``seq`` measured on every ``stride``-th frame."""
-    from hoisynth.geometry.mesh import ObjectMesh
-    from hoisynth.geometry.sdf_grid import SDFGrid
-
-    if sdf is None:
-        mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
-        sdf = SDFGrid.from_mesh(mesh, resolution=64, padding=0.02)
     frames = np.arange(0, seq.num_frames, max(1, stride))
-    outputs = seq.hand_outputs(hand_model, frames=frames)
-    rot = seq.object_rotations()[frames]  # (N, 3, 3)
-    trans = np.asarray(seq.object_transl, np.float64)[frames]
+    dist = hand_object_distances(seq, hand_model, frames, sdf)
     holds = seq.labels.get("hold_frames", {}) or {}
-    depths, hold_ok, hold_total = [], 0, 0
-    in_contact: dict[str, np.ndarray] = {}
-    for side, out in outputs.items():
-        verts = out.vertices.detach().double().numpy()  # (N, V, 3)
-        local = np.einsum("nji,nvj->nvi", rot, verts - trans[:, None])
-        with torch.no_grad():
-            d = sdf.query(torch.as_tensor(local, dtype=torch.float32)).double().numpy()
-        depths.append(np.maximum(-d.min(axis=1), 0.0))
-        in_contact[side] = (np.abs(d) < contact_threshold).sum(axis=1) >= min_contact_vertices
+    depths = [np.maximum(-d.min(axis=1), 0.0) for d in dist.values()]
+    in_contact = {
+        s: (np.abs(d) < contact_threshold).sum(axis=1) >= min_contact_vertices
+        for s, d in dist.items()
+    }
+    hold_ok = hold_total = 0
     for k, frame in enumerate(frames):
         holding = [s for s, (a, b) in holds.items() if a <= frame <= b and s in in_contact]
         if holding:
@@ -96,6 +110,34 @@ def sequence_quality(
         hold_contact_ratio=hold_ok / hold_total if hold_total else float("nan"),
         hold_frames=hold_total,
     )
+
+
+def active_hands(
+    seq: HOISequence,
+    hand_model,  # noqa: ANN001
+    start_frame: int | None = None,
+    stride: int = 2,
+    contact_threshold: float = 0.005,
+    min_contact_vertices: int = 10,
+    min_fraction: float = 0.5,
+    sdf=None,  # noqa: ANN001
+) -> tuple[str, dict[str, float]]:
+    """Which hand(s) hold the object after ``start_frame`` (default: the grasp frame).
+
+    A hand is active when at least ``min_contact_vertices`` of its vertices are within
+    ``contact_threshold`` of the surface in at least ``min_fraction`` of those frames.
+    Returns ``("right" | "left" | "both" | "none", {side: contact fraction})``.
+    """
+    start = int(seq.labels.get("grasp_frame", 0) if start_frame is None else start_frame)
+    frames = np.arange(min(start, seq.num_frames - 1), seq.num_frames, max(1, stride))
+    dist = hand_object_distances(seq, hand_model, frames, sdf)
+    fraction = {
+        s: float(((np.abs(d) < contact_threshold).sum(axis=1) >= min_contact_vertices).mean())
+        for s, d in dist.items()
+    }
+    on = [s for s in ("right", "left") if fraction.get(s, 0.0) >= min_fraction]
+    label = "both" if len(on) == 2 else on[0] if on else "none"
+    return label, fraction
 
 
 def _load_index(directory: Path) -> list[dict]:

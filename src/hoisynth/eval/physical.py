@@ -9,37 +9,35 @@ Notation: ``d(v)`` is the signed distance of hand vertex ``v`` to the object sur
 frame (metres, **negative inside**), ``delta`` the contact threshold (5 mm), ``V`` the number of
 hand vertices, ``F`` the evaluated frames.
 
-===================  =====  ========================================================================
-metric               unit   definition (paper; our reading in brackets)
-===================  =====  ========================================================================
-``iv_cm3``           cm^3   volume inside both the hand and the object mesh, by voxelisation: voxel
-                            centres (pitch 5 mm as DiffH2O's code, finer on request) inside both,
-                            times pitch^3; mean over frames (FlowHOI S2-S3). [voxels live on a
-                            lattice fixed in the object frame, anchored at multiples of the pitch]
-``iv_vertex_count``  count  number of hand vertices inside the object, ``#{v : d(v) < 0}``, mean over
-                            frames (DiffH2O Sec. 5.3.1's wording of "IV": "the number of MANO
-                            vertices penetrating the object mesh")
-``id_max_mm``        mm     per-frame maximum penetration depth ``max_v max(0, -d(v))``, mean over
-                            frames (DiffH2O "maximum interpenetration depth"). [per-frame maximum
-                            averaged over frames; the single deepest frame is ``id_max_seq_mm``]
-``id_mean_mm``       mm     per frame the mean of ``-d(v)`` over penetrating vertices (0 when none
-                            penetrates), mean over all frames (FlowHOI S4; FlowHOI prints cm)
-``cr``               ratio  per frame ``#{v : d(v) <= delta} / V``, mean over all frames (DiffH2O
-                            "average ratio of hand vertices within 5mm of the object mesh")
-``cr_contact``       ratio  the same per-frame ratio averaged over contact frames only
-                            (``CR_t > 0``; FlowHOI S5 "averaging over interaction frames (frames where
-                            hand-object contact occurs)"; FlowHOI prints %)
-``ivu_cm``           cm     per contact frame ``IV_t / (CR_t * Area(M_h))`` (cm^3 per cm^2 of contact
-                            area), mean over contact frames (FlowHOI S6-S7). [Area(M_h) is the posed
-                            hand's surface area, averaged over up to 8 evaluated frames]
-``phy``              0/1    LatentHOI heuristic via FlowHOI supp. H.C: 1 if (i) on every evaluated
-                            frame of the interaction phase some hand joint is within signed distance
-                            5 mm of the object and (ii) the object's lowest vertex stays above the
-                            ground plane z = 0 on every frame. [21 keypoints per hand; "above" allows
-                            ``ground_tolerance_m`` (1 mm) of rounding; interaction phase: see below]
-``in_contact``       flag   per frame and hand: at least ``in_contact_min_vertices`` (7, DiffH2O's
-                            grasp-boundary count) vertices with ``d(v) <= delta``
-===================  =====  ========================================================================
+Metrics (unit; definition; paper; our reading in brackets):
+
+- ``iv_cm3`` (cm^3): volume inside both the hand and the object mesh by voxelisation: voxel
+  centres (pitch 5 mm as DiffH2O's code, finer on request) inside both, times pitch^3; mean over
+  frames (FlowHOI S2-S3). [The lattice is fixed in the object frame, anchored at multiples of the
+  pitch, so a rigidly moving pair gives the same count.]
+- ``iv_vertex_count`` (vertices): number of hand vertices inside the object, ``#{v : d(v) < 0}``,
+  mean over frames (DiffH2O Sec. 5.3.1's wording of IV: "the number of MANO vertices penetrating
+  the object mesh").
+- ``id_max_mm`` (mm): per-frame maximum penetration depth ``max_v max(0, -d(v))``, mean over
+  frames (DiffH2O "maximum interpenetration depth"). [Per-frame maximum averaged over frames; the
+  single deepest frame is ``id_max_seq_mm``.]
+- ``id_mean_mm`` (mm): per frame the mean of ``-d(v)`` over the penetrating vertices (0 when none
+  penetrates), mean over all frames (FlowHOI S4; FlowHOI prints cm).
+- ``cr`` (ratio): per frame ``#{v : d(v) <= delta} / V``, mean over all frames (DiffH2O "average
+  ratio of hand vertices within 5mm of the object mesh").
+- ``cr_contact`` (ratio): the same per-frame ratio averaged over the contact frames
+  (``CR_t > 0``) only (FlowHOI S5: "averaging over interaction frames (frames where hand-object
+  contact occurs)"; FlowHOI prints %).
+- ``ivu_cm`` (cm, i.e. cm^3 per cm^2 of contact area): per contact frame
+  ``IV_t / (CR_t * Area(M_h))``, mean over the contact frames (FlowHOI S6-S7). [Area(M_h) is the
+  posed hand's surface area, averaged over up to 8 evaluated frames.]
+- ``phy`` (0/1): LatentHOI's heuristic as FlowHOI supp. H.C states it: 1 if (i) on every
+  evaluated frame of the interaction phase some hand joint has signed distance <= 5 mm to the
+  object and (ii) the object's lowest vertex stays above the ground plane z = 0 on every frame.
+  [Joints: the 21 keypoints of each hand; "above" allows ``ground_tolerance_m`` (1 mm) for
+  rounding; interaction phase: see below.]
+- ``in_contact`` (flag per frame and hand): at least ``in_contact_min_vertices`` (7, the count of
+  DiffH2O's grasp boundary) vertices with ``d(v) <= delta``.
 
 Readings we had to make:
 
@@ -48,6 +46,11 @@ Readings we had to make:
 - Interaction phase (for ``phy``): frames from ``interaction_start`` (argument), else
   ``labels["grasp_frame"]``, else DiffH2O's grasp boundary (first frame whose object lateral and
   vertical speeds exceed 1 cm/s while a hand has >= 7 vertices in contact), else the whole motion.
+  By default (``phy_phase="held"``) only the interaction frames on which the object needs a hand
+  count: it is lifted (lowest vertex more than 5 mm above the ground) or moving (fastest vertex
+  faster than 1 cm/s). Motions that put the object down and let go (every synthetic one, and many
+  GRAB clips) would otherwise all fail, although FlowHOI reports 95.6% for GRAB ground truth;
+  ``phy_phase="after_grasp"`` is the literal every-frame reading.
 - Frames with a stride: every per-frame quantity, including Phy's "every frame", uses only the
   evaluated frames; the ground test always uses all frames (it is cheap).
 
@@ -75,7 +78,7 @@ from scipy.ndimage import map_coordinates
 from hoisynth.errors import EvaluationError, HoisynthError
 from hoisynth.eval._scanline import Lattice, column_crossings, count_inside_both, winding_grid
 from hoisynth.geometry.mesh import ObjectMesh
-from hoisynth.geometry.sdf_grid import compute_sdf_values, grid_layout
+from hoisynth.geometry.sdf_grid import grid_layout, grid_points
 
 try:  # libigl is a declared dependency; ObjectMesh falls back to trimesh without it
     import igl as _igl
@@ -114,6 +117,12 @@ class PhysicalConfig:
         phy_joint_threshold_m: Phy's joint-to-object signed distance (5 mm).
         ground_z_m: height of the ground plane (the table top, z = 0 in hoisynth).
         ground_tolerance_m: how far below the ground the object's lowest vertex may be for Phy.
+        phy_phase: frames on which Phy requires a joint near the object: ``"held"`` (default)
+            the interaction frames on which the object is lifted or moving, ``"after_grasp"``
+            every interaction frame.
+        support_tolerance_m: an object whose lowest vertex is within this height of the ground
+            rests on it (``"held"``).
+        still_speed_m_s: an object whose fastest vertex is slower than this is still.
         iv_method: ``"scanline"`` (exact ray crossings, fast) or ``"winding"`` (per-voxel libigl
             winding numbers of the hand and object, the slow reference).
         prefilter_resolution: samples along the longest axis of the prefilter SDF grid.
@@ -126,8 +135,11 @@ class PhysicalConfig:
     phy_joint_threshold_m: float = 0.005
     ground_z_m: float = 0.0
     ground_tolerance_m: float = 0.001
+    phy_phase: Literal["held", "after_grasp"] = "held"
+    support_tolerance_m: float = 0.005
+    still_speed_m_s: float = 0.01
     iv_method: Literal["scanline", "winding"] = "scanline"
-    prefilter_resolution: int = 40
+    prefilter_resolution: int = 64
 
     def validate(self) -> None:
         """Raise :class:`EvaluationError` naming the first bad setting."""
@@ -146,6 +158,12 @@ class PhysicalConfig:
             self.in_contact_min_vertices < 1
         ):
             raise EvaluationError("in_contact_min_vertices must be an integer >= 1")
+        if self.phy_phase not in ("held", "after_grasp"):
+            raise EvaluationError(f"phy_phase={self.phy_phase!r}; use 'held' or 'after_grasp'")
+        for name in ("support_tolerance_m", "still_speed_m_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise EvaluationError(f"{name}={value!r} must be a non-negative number")
         if self.iv_method not in ("scanline", "winding"):
             raise EvaluationError(f"iv_method={self.iv_method!r}; use 'scanline' or 'winding'")
         if int(self.prefilter_resolution) != self.prefilter_resolution or not (
@@ -166,6 +184,7 @@ class PreparedObject:
         mesh: the watertight object.
         lattice: voxel lattice of pitch ``pitch_m`` covering the mesh.
         prefix: (nx, ny, nz + 1) int32 prefix sums along z of the object's voxel occupancy.
+        overlapping: the mesh has overlapping parts (winding number 2 on the lattice).
         grid_values, grid_origin, grid_spacing: coarse exact signed distance samples.
         grid_margin: bound on the trilinear interpolation error (sqrt(3) * spacing).
         min_padding: distance from the mesh bounds to the grid boundary (metres).
@@ -174,18 +193,23 @@ class PreparedObject:
     def __init__(self, mesh: ObjectMesh, pitch_m: float, resolution: int, padding: float) -> None:
         self.mesh = mesh
         self.lattice = Lattice.covering(mesh.bounds, pitch_m)
-        occupancy = winding_grid(mesh.vertices, mesh.faces, self.lattice) >= 1
+        winding = winding_grid(mesh.vertices, mesh.faces, self.lattice)
+        # Winding number 2 somewhere: the mesh has overlapping parts, where pseudonormal signs
+        # can be wrong near internal faces; such meshes use the winding number everywhere.
+        self.overlapping = bool(winding.max(initial=0) > 1)
+        occupancy = winding >= 1
         nx, ny, nz = self.lattice.shape
         self.prefix = np.zeros((nx, ny, nz + 1), np.int32)
         np.cumsum(occupancy, axis=2, out=self.prefix[:, :, 1:])
+        self._mesh_v = np.ascontiguousarray(mesh.vertices, np.float64)
+        self._mesh_f = np.ascontiguousarray(mesh.faces, np.int64)
         origin, spacing, shape = grid_layout(mesh.bounds, resolution, padding)
-        self.grid_values = compute_sdf_values(mesh, origin, spacing, shape)
+        samples = grid_points(origin, spacing, shape).reshape(-1, 3)
+        self.grid_values = self.signed_distance(samples).reshape(shape)
         self.grid_origin = origin
         self.grid_spacing = float(spacing)
         self.grid_margin = math.sqrt(3.0) * self.grid_spacing
         self.min_padding = float(padding)
-        self._mesh_v = np.ascontiguousarray(mesh.vertices, np.float64)
-        self._mesh_f = np.ascontiguousarray(mesh.faces, np.int64)
 
     @property
     def occupied_volume_m3(self) -> float:
@@ -223,14 +247,15 @@ class PreparedObject:
         angle-weighted pseudonormal at the closest point, which is exact for the closed,
         consistently oriented meshes :class:`ObjectMesh` guarantees and costs nothing beyond
         the closest-point query (the winding number is ~5x slower near the surface). As a guard
-        against overlapping parts (where pseudonormals can fail), every point deeper than half
-        a voxel diagonal must agree with the exact ray-crossing occupancy of its voxel; points
-        that do not are re-signed with the winding number.
+        against overlapping parts (where pseudonormals can fail), meshes whose lattice winding
+        number reaches 2 use :meth:`ObjectMesh.signed_distance` throughout, and every point
+        deeper than half a voxel diagonal must agree with the exact ray-crossing occupancy of
+        its voxel; points that do not are re-signed with the winding number.
         """
         q = np.ascontiguousarray(points, np.float64)
         if q.size == 0:
             return np.zeros(0)
-        if _igl is None:  # pragma: no cover - libigl is a dependency
+        if _igl is None or self.overlapping:
             return self.mesh.signed_distance(q)
         s, _, _, _ = _igl.signed_distance(
             q, self._mesh_v, self._mesh_f, _igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
@@ -477,10 +502,10 @@ def hand_physical_metrics(
     """
     cfg = config or PhysicalConfig()
     cfg.validate()
-    prepared = obj if isinstance(obj, PreparedObject) else prepare_object(obj, cfg)
     v, f, r, t = _check_hand_inputs(
         hand_vertices, hand_faces, object_rotations, object_translations
     )
+    prepared = obj if isinstance(obj, PreparedObject) else prepare_object(obj, cfg)
     n, nv = v.shape[:2]
     delta = float(cfg.contact_threshold_m)
     v_obj = _to_object_frame(v, r, t)
@@ -677,12 +702,21 @@ def physical_metrics(
     start, source = interaction_start_frame(
         seq, hands, interaction_start, min_contact_vertices=cfg.in_contact_min_vertices
     )
+    # Object vertices in the world per frame (z for the ground test, motion for "held").
+    world = np.matmul(prepared.mesh.vertices[None], np.swapaxes(rot_all, 1, 2))
+    world += transl_all[:, None, :]
+    min_z_t = world[..., 2].min(axis=1)
+    min_z = float(min_z_t.min())
     phase = frames >= start
+    if cfg.phy_phase == "held":
+        fps = float(seq.fps)  # type: ignore[attr-defined]
+        step = np.linalg.norm(np.diff(world, axis=0), axis=2).max(axis=1) * fps
+        # Forward difference; the last frame repeats the previous speed.
+        moving = np.append(step, step[-1:] if t > 1 else [0.0]) > cfg.still_speed_m_s
+        lifted = min_z_t > cfg.ground_z_m + cfg.support_tolerance_m
+        phase &= (moving | lifted)[frames]
     joint_min = np.min([h.joint_min_distance_m for h in hands.values()], axis=0)
     phy_contact = bool(np.all(joint_min[phase] <= cfg.phy_joint_threshold_m))
-    # Lowest object vertex per frame: z of R v + t is R[2] . v + t_z.
-    z = rot_all[:, 2, :] @ prepared.mesh.vertices.T + transl_all[:, 2:3]
-    min_z = float(z.min())
     return SequencePhysicalMetrics(
         hands=hands,
         frames=frames,
@@ -710,6 +744,8 @@ class PhysicalBenchmark:
         cold_seconds: the first run, including the object's preparation (occupancy lattice and
             prefilter grid).
         runs: every warm run's seconds.
+        cpu_seconds_per_sequence: median CPU time of this process per warm run (all threads);
+            on a shared machine it shows the cost without waiting for other processes.
         num_frames, num_hands, vertices_per_hand, object_faces, pitch_m, iv_method: the setup.
         summary_values: the metric summary of the benchmark sequence (sanity check).
     """
@@ -717,6 +753,7 @@ class PhysicalBenchmark:
     seconds_per_sequence: float
     cold_seconds: float
     runs: list[float]
+    cpu_seconds_per_sequence: float
     num_frames: int
     num_hands: int
     vertices_per_hand: int
@@ -729,7 +766,8 @@ class PhysicalBenchmark:
         """One line for the CLI."""
         return (
             f"physical metrics: {self.seconds_per_sequence:.3f} s per {self.num_frames}-frame "
-            f"{self.num_hands}-hand sequence (object cached; {self.cold_seconds:.3f} s cold), "
+            f"{self.num_hands}-hand sequence (object cached; {self.cold_seconds:.3f} s cold; "
+            f"{self.cpu_seconds_per_sequence:.3f} s CPU), "
             f"{self.vertices_per_hand} vertices per hand, {self.object_faces}-face object, "
             f"pitch {self.pitch_m * 1000:g} mm, {self.iv_method}"
         )
@@ -793,7 +831,7 @@ def benchmark_sequence(num_frames: int = 200, seed: int = 0, target_faces: int =
             return float(mesh.signed_distance(verts + shift - [0.0, 0.0, dz]).min())
 
         lo, hi = 0.0, 0.08
-        for _ in range(30):
+        for _ in range(20):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if deepest(mid) > -0.003 else (lo, mid)
         t_rel = shift - np.array([0.0, 0.0, lo])  # hand translation relative to the object
@@ -856,16 +894,18 @@ def benchmark_physical(
     start = time.perf_counter()
     result = physical_metrics(seq, model, config=cfg)
     cold = time.perf_counter() - start
-    runs = []
+    runs, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         result = physical_metrics(seq, model, config=cfg)
         runs.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
     first = next(iter(result.hands.values()))
     return PhysicalBenchmark(
         seconds_per_sequence=float(np.median(runs)),
         cold_seconds=cold,
         runs=runs,
+        cpu_seconds_per_sequence=float(np.median(cpu)),
         num_frames=num_frames,
         num_hands=len(result.hands),
         vertices_per_hand=first.num_vertices,

@@ -255,9 +255,9 @@ def _load_tensors(
     try:
         return load_file(str(f), device=str(device))
     except Exception as exc:  # safetensors raises its own error types for bad headers / sizes
+        first_line = str(exc).splitlines()[0] if str(exc) else ""
         raise CheckpointError(
-            f"{f} is corrupt ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
-            "use another checkpoint"
+            f"{f} is corrupt ({type(exc).__name__}: {first_line}); use another checkpoint"
         ) from exc
 
 

@@ -362,13 +362,18 @@ def _set_dotted(target: dict[str, Any], key: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
-    """Deep-merge ``overrides`` (dotted or nested keys) into ``base`` (modified and returned)."""
+def _merge(base: dict[str, Any], overrides: dict[str, Any], top: bool = True) -> dict[str, Any]:
+    """Merge ``overrides`` into ``base`` (modified and returned).
+
+    Dotted keys set one entry (``process_settings.prediction=x0``); a nested dict given for the
+    ``data`` section is merged key by key; any other value (dict-valued settings such as
+    ``process_settings`` included) replaces the old one.
+    """
     for key, value in overrides.items():
         if "." in key:
             _set_dotted(base, key, value)
-        elif isinstance(value, dict) and isinstance(base.get(key), dict) and key != "normalization":
-            _merge(base[key], value)
+        elif top and key == "data" and isinstance(value, dict) and isinstance(base.get(key), dict):
+            _merge(base[key], value, top=False)
         else:
             base[key] = value
     return base
@@ -554,12 +559,64 @@ def _cpu_variant(name: str, full: dict[str, Any]) -> dict[str, Any]:
 for _name in list(PRESETS):
     PRESETS[f"{_name}-cpu"] = _cpu_variant(_name, PRESETS[_name])
 
-PRESET_ALIASES: dict[str, str] = {"default": "single-stage-cpu"}
+# The model shipped in the package (trained on the synthetic dataset; see docs/default_model.md):
+# FlowHOI-style x-prediction flow in both stages with a small MDM-style transformer, sized so
+# that it trains in minutes and samples a sequence in well under a second on a laptop CPU.
+_DEFAULT_BACKBONE = {
+    "dim": 128,
+    "ff_dim": 256,
+    "num_layers": 4,
+    "num_heads": 4,
+    "dropout": 0.0,
+    "separate_prefix_tokens": True,
+}
+_DEFAULT_OPT = {
+    "batch_size": 32,
+    "lr": 5e-4,
+    "weight_decay": 0.01,
+    "ema_decay": 0.995,
+    "warmup_steps": 100,
+    "lr_decay": "cosine",
+    "min_lr_ratio": 0.05,
+    "max_steps": 3000,
+    "log_every": 25,
+    "ckpt_every": 500,
+    "device": "cpu",
+}
+PRESETS["default-grasp"] = _preset(
+    "default-grasp",
+    "transformer-tiny",
+    "flow",
+    _FLOW_X,
+    {"stage": "grasp", "num_frames": 50, "distance_mode": "scalar", "feature_dim": 108},
+    backbone_overrides=dict(_DEFAULT_BACKBONE),
+    **_DEFAULT_OPT,
+)
+PRESETS["default-full"] = _preset(
+    "default-full",
+    "transformer-tiny",
+    "flow",
+    _FLOW_X,
+    {"stage": "full", "num_frames": 200, "distance_mode": "scalar", "feature_dim": 117},
+    backbone_overrides=dict(_DEFAULT_BACKBONE),
+    **_DEFAULT_OPT,
+)
+
+#: Two-stage presets: ``hoisynth train --preset NAME`` trains both stages into OUT/grasp and
+#: OUT/full and writes OUT/bps.npz, a folder that ``HOIPipeline.from_pretrained`` loads.
+TWO_STAGE_PRESETS: dict[str, tuple[str, str]] = {
+    "default": ("default-grasp", "default-full"),
+    "diffh2o": ("diffh2o-grasp", "diffh2o-interaction"),
+    "flowhoi": ("flowhoi-grasp", "flowhoi-manipulation"),
+    "diffh2o-cpu": ("diffh2o-grasp-cpu", "diffh2o-interaction-cpu"),
+    "flowhoi-cpu": ("flowhoi-grasp-cpu", "flowhoi-manipulation-cpu"),
+}
+PRESET_ALIASES: dict[str, str] = {}
 
 
 def list_presets() -> list[str]:
     """Names accepted by :meth:`TrainConfig.from_preset` (aliases included)."""
-    return sorted([*PRESETS, *PRESET_ALIASES])
+    return sorted([*PRESETS, *PRESET_ALIASES, *TWO_STAGE_PRESETS])
 
 
 # ---------------------------------------------------------------------- builders

@@ -184,11 +184,19 @@ def data_sources() -> list[str]:
     return sorted(_SOURCES)
 
 
+def _folder_source(data_config: Any) -> Dataset:
+    """``"folder"``: a prepared HOI data set folder (:mod:`hoisynth.data.dataset`)."""
+    from hoisynth.data.dataset import dataset_from_config
+
+    return dataset_from_config(data_config)
+
+
 def _ensure_builtin() -> None:
     if "toy" not in _SOURCES:
         from hoisynth.training.toy import ToyMotionDataset
 
         register_data_source("toy", ToyMotionDataset.from_config)
+    _SOURCES.setdefault("folder", _folder_source)
 
 
 def build_dataset(data_config: Any) -> Dataset:

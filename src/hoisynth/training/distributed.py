@@ -149,6 +149,8 @@ class SeededBatchSampler:
         start_step, stop_step: yield the batches of steps ``start_step .. stop_step - 1``.
         rank, world_size: shard.
         shuffle: False gives the identity order in every epoch.
+        with_epoch: yield ``index + epoch * n`` instead of ``index``, for datasets that vary an
+            item per epoch (e.g. which caption of a motion is used) and take ``item % n``.
     """
 
     def __init__(
@@ -161,6 +163,7 @@ class SeededBatchSampler:
         rank: int = 0,
         world_size: int = 1,
         shuffle: bool = True,
+        with_epoch: bool = False,
     ) -> None:
         if num_items < 1:
             raise TrainingConfigError("the training dataset is empty; point data.path at a dataset")
@@ -177,6 +180,7 @@ class SeededBatchSampler:
         self.stop_step = stop_step
         self.rank = int(rank)
         self.shuffle = shuffle
+        self.with_epoch = with_epoch
         self._epoch = -1
         self._perm: list[int] = []
 
@@ -195,7 +199,9 @@ class SeededBatchSampler:
         first = step * self.global_batch + self.rank * self.local_batch
         out = []
         for p in range(first, first + self.local_batch):
-            out.append(self._permutation(p // self.n)[p % self.n])
+            epoch = p // self.n
+            index = self._permutation(epoch)[p % self.n]
+            out.append(index + epoch * self.n if self.with_epoch else index)
         return out
 
     def __iter__(self) -> Iterator[list[int]]:

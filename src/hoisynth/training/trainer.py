@@ -190,7 +190,8 @@ def _rng_state(device: torch.device) -> tuple[dict[str, torch.Tensor], dict[str,
     tensors = {"torch_cpu": torch.get_rng_state()}
     if device.type == "cuda":
         tensors["cuda"] = torch.cuda.get_rng_state(device)
-    np_state = np.random.get_state(legacy=True)
+    # The legacy global numpy RNG is what user/data code may use; save it as is.
+    np_state = np.random.get_state(legacy=True)  # noqa: NPY002
     py_state = random.getstate()
     return tensors, {
         "numpy_rng": [np_state[0], np_state[1].tolist(), *(float(v) for v in np_state[2:])],
@@ -204,7 +205,7 @@ def _set_rng_state(tensors: dict[str, torch.Tensor], state: dict[str, Any], devi
         torch.cuda.set_rng_state(tensors["cuda"].to(torch.uint8), device)
     if "numpy_rng" in state:
         name, keys, pos, has_gauss, cached = state["numpy_rng"]
-        np.random.set_state(
+        np.random.set_state(  # noqa: NPY002
             (name, np.asarray(keys, dtype=np.uint32), int(pos), int(has_gauss), float(cached))
         )
     if "python_rng" in state:
@@ -294,7 +295,7 @@ class Trainer:
 
         if resume:
             self._resume(resume)
-        elif self.dist.is_main and list_checkpoints(self.ckpt_root):
+        elif list_checkpoints(self.ckpt_root):  # every rank checks, so none is left waiting
             raise TrainingConfigError(
                 f"{self.out_dir} already holds checkpoints; pass --resume to continue that run "
                 "or choose another --out"
@@ -516,6 +517,7 @@ class Trainer:
             stop_step=stop,
             rank=self.dist.rank,
             world_size=self.dist.world_size,
+            with_epoch=bool(getattr(self.dataset, "epoch_indexed", False)),
         )
         return DataLoader(
             self.dataset,
@@ -523,6 +525,9 @@ class Trainer:
             collate_fn=self.collate,
             num_workers=self.config.num_workers,
             pin_memory=self.device.type == "cuda",
+            # Own generator: creating the iterator must not consume the global RNG (which drives
+            # network dropout and was restored from the checkpoint).
+            generator=torch.Generator().manual_seed(self.config.seed),
         )
 
     def _log(self, logs: dict[str, float], it_per_s: float) -> None:

@@ -38,13 +38,17 @@ from hoisynth.viz.scene import SceneFrames, build_scene, frame_meshes
 __all__ = [
     "SUFFIXES",
     "VIEW_ANGLES",
+    "ffmpeg_executable",
+    "gif_durations_ms",
     "key_frame_indices",
+    "label_image",
     "parse_views",
     "render_file",
     "render_frame",
     "render_key_frames",
     "render_sequence",
     "render_time_coded",
+    "time_tints",
 ]
 
 #: View name -> (azimuth, elevation) in degrees for :func:`render_meshes`, in renderer
@@ -59,6 +63,9 @@ VIEW_ANGLES: dict[str, tuple[float, float]] = {
 SUFFIXES: tuple[str, ...] = (".mp4", ".gif", ".png")
 GIF_MAX_FPS = 50.0  # browsers play GIF delays under 2 cs as 10 cs
 TILE_PAD = 4
+#: Share of the image the framed box spans. The renderer fits the box's corners, which lie
+#: well outside the meshes, so a tight value still leaves a margin around the motion.
+FILL = 0.98
 View = str | tuple[float, float]
 
 
@@ -164,7 +171,7 @@ def render_frame(
     meshes = frame_meshes(scene, t, highlight_contacts=highlight_contacts, shadows=shadows)
     bounds = scene.render_bounds()
     tiles = [
-        render_meshes(meshes, width=width, height=height, view=_angles(v), bounds=bounds)
+        render_meshes(meshes, width=width, height=height, view=_angles(v), bounds=bounds, fill=FILL)
         for v in views
     ]
     if labels:
@@ -193,7 +200,9 @@ def render_key_frames(
     for t in _progress(frames, progress, "key frames"):
         meshes = frame_meshes(scene, t, highlight_contacts=highlight_contacts, shadows=shadows)
         for r, v in enumerate(views):
-            tile = render_meshes(meshes, width=width, height=height, view=_angles(v), bounds=bounds)
+            tile = render_meshes(
+                meshes, width=width, height=height, view=_angles(v), bounds=bounds, fill=FILL
+            )
             grid[r].append(label_image(tile, _time_label(scene, t)) if labels else tile)
     return image_grid([tile for row in grid for tile in row], cols=len(frames), pad=TILE_PAD)
 
@@ -232,7 +241,7 @@ def render_time_coded(
         )
     bounds = scene.render_bounds()
     tiles = [
-        render_meshes(meshes, width=width, height=height, view=_angles(v), bounds=bounds)
+        render_meshes(meshes, width=width, height=height, view=_angles(v), bounds=bounds, fill=FILL)
         for v in views
     ]
     return tiles[0] if len(tiles) == 1 else image_grid(tiles, cols=len(tiles), pad=TILE_PAD)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import base64
 import functools
+import hashlib
 import json
 import math
 import os
@@ -267,13 +268,23 @@ def _encode_sequence(
     label: str,
     role: str,
     threshold: float,
+    geometries: dict[str, _ContactGeometry],
 ) -> dict[str, Any]:
     rot = seq.object_rotations()  # (T, 3, 3) float64
     transl = seq.object_transl.astype(np.float64)
     tm = seq.object_mesh_trimesh()
     with torch.no_grad():
         outputs = seq.hand_outputs(hand_model)
-    geometry = _ContactGeometry(seq, threshold) if outputs else None
+    geometry = None
+    if outputs:
+        # Compared sequences usually share the object: build its SDF grid once.
+        key = hashlib.sha1(
+            np.ascontiguousarray(tm.vertices, np.float64).tobytes()
+            + np.ascontiguousarray(tm.faces, np.int64).tobytes()
+        ).hexdigest()
+        if key not in geometries:
+            geometries[key] = _ContactGeometry(seq, threshold)
+        geometry = geometries[key]
     hands = []
     for side in SIDES:
         if side not in outputs:
@@ -361,6 +372,7 @@ def build_payload(
         order.sort(key=lambda i: role_list[i] != "ground_truth")
 
     models: dict[str, HandModel] = {}
+    geometries: dict[str, _ContactGeometry] = {}
     encoded = []
     for i in order:
         seq = sequences[i]
@@ -371,7 +383,9 @@ def build_payload(
                 models[seq.hand_model] = default_hand_model(seq.hand_model)
             model = models[seq.hand_model]
         encoded.append(
-            _encode_sequence(seq, model, label_list[i], role_list[i], float(contact_threshold))
+            _encode_sequence(
+                seq, model, label_list[i], role_list[i], float(contact_threshold), geometries
+            )
         )
     return {
         "format": PAYLOAD_FORMAT,

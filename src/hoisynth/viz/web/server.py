@@ -137,11 +137,14 @@ class ViewerServer:
         if thread is not None:
             thread.join(timeout=5.0)
 
-    def wait(self) -> None:
-        """Block until Ctrl-C (KeyboardInterrupt), then stop."""
+    def wait(self, stop_event: threading.Event | None = None) -> None:
+        """Block until Ctrl-C (KeyboardInterrupt) or until ``stop_event`` is set, then stop."""
         try:
-            while self.running:
-                self._thread.join(timeout=0.5)  # type: ignore[union-attr]
+            while self.running and not (stop_event is not None and stop_event.is_set()):
+                if stop_event is not None:
+                    stop_event.wait(timeout=0.2)
+                else:
+                    self._thread.join(timeout=0.5)  # type: ignore[union-attr]
         except KeyboardInterrupt:
             pass
         finally:
@@ -196,6 +199,7 @@ def serve(
     *,
     block: bool = True,
     on_ready: Callable[[str], None] | None = None,
+    stop_event: threading.Event | None = None,
     hand_model: HandModel | None = None,
     title: str | None = None,
     labels: Sequence[str] | None = None,
@@ -212,6 +216,7 @@ def serve(
             the server keeps running on a daemon thread until the process exits (use
             :func:`start_server` to be able to stop it).
         on_ready: called with the URL as soon as the server listens (e.g. to print it).
+        stop_event: with ``block``, setting this event stops the server (as Ctrl-C does).
     """
     server = start_server(
         paths,
@@ -223,10 +228,14 @@ def serve(
         layout=layout,
     )
     url = server.url
-    if on_ready is not None:
-        on_ready(url)
-    if open_browser:
-        webbrowser.open(url)
+    try:
+        if on_ready is not None:
+            on_ready(url)
+        if open_browser:
+            webbrowser.open(url)
+    except BaseException:
+        server.stop()
+        raise
     if block:
-        server.wait()
+        server.wait(stop_event)
     return url

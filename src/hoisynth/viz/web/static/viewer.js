@@ -611,7 +611,11 @@
       const ui = this.ui;
       ui.scrubber.max = String(this.numFrames - 1);
       ui.play.addEventListener("click", () => { this.toggle(); ui.play.blur(); });
-      ui.scrubber.addEventListener("input", () => { this.pause(); this.setFrame(ui.scrubber.value); });
+      ui.scrubber.addEventListener("input", () => {
+        const value = ui.scrubber.value; // read first: pause() re-syncs the slider
+        this.pause();
+        this.setFrame(value);
+      });
       ui.speed.addEventListener("change", () => { this.setSpeed(ui.speed.value); ui.speed.blur(); });
       ui.contacts.addEventListener("change", () => this.setContacts(ui.contacts.checked));
       ui.overlay.addEventListener("change", () => this.setLayout(ui.overlay.checked ? "overlay" : "side"));

@@ -1,0 +1,585 @@
+"""Two-stage generation: text + object mesh in, hand-object motion out.
+
+``HOIPipeline`` chains the two stage models of DiffH2O / FlowHOI:
+
+1. **Grasping stage** (hands only, the object rests on the table): a window of ``n_g`` frames
+   from the rest pose to the grasp, optionally steered by **grasp guidance** (DiffH2O sec. 4.3,
+   eq. 6): the gradient of ``G = || h(x) - h_ref ||^2`` on the last grasp frame's hand
+   parameters, back-propagated through the network.
+2. **Interaction / manipulation stage** over the whole sequence, whose first ``n_g`` frames are
+   known from stage 1 (hands) and from the static object. They are joined either by DiffH2O's
+   **subsequence imputing** (eq. 5: the grasp part of every denoised estimate is replaced) or
+   by FlowHOI's **soft inpainting** of the prefix while tau < 0.9 plus a **hard clamp** of the
+   transition frame (eqs. 23-24). ``join="auto"`` picks imputing for diffusion and inpainting
+   for flow.
+
+Either stage may be a diffusion or a flow model (:mod:`hoisynth.generative`); the networks are
+any backbone (:mod:`hoisynth.models`). Features are decoded to :class:`HOISequence` objects in
+the world frame (object resting at :attr:`HOIPipeline.object_position`), with optional light
+post-processing (object exactly static until the grasp, kept above the table, smoothed
+translations).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hoisynth.data.features import FeatureCodec, FeatureConfig
+from hoisynth.data.sequence import HandTrack, HOISequence
+from hoisynth.errors import HoisynthError
+from hoisynth.geometry.mesh import ObjectMesh
+
+DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "assets" / "models" / "default"
+MAX_PROMPT_CHARS = 1000
+
+
+class PipelineError(HoisynthError):
+    """Bad input to the generation pipeline (text, object, grasp reference, checkpoint)."""
+
+
+@dataclass
+class GenerationConfig:
+    """Sampling settings; None means the stage model's own default.
+
+    Attributes:
+        sampler: diffusion ``"ddpm"`` / ``"ddim"``; flow ``"euler"`` / ``"midpoint"`` / ``"heun"``;
+            the shorthands ``"flow"`` (Euler) and ``"diffusion"`` (DDIM) pick the right one.
+        steps: sampling steps of each stage.
+        guidance_scale: classifier-free guidance scale (2.5).
+        join: ``"auto"``, ``"impute"`` (DiffH2O eq. 5) or ``"inpaint"`` (FlowHOI eqs. 23-24).
+        grasp_guidance_scale: grasp-guidance strength (used when a reference grasp is given);
+            keep ``scale * step weight`` below ~1 (e.g. <= 4 for 8 flow steps).
+        guidance_through_network: take the guidance gradient through the network (DiffH2O
+            eq. 6) instead of w.r.t. the clean estimate.
+        grasp_frames: frames of the grasping stage (default: the training median).
+        num_frames: total frames (default: the training median).
+        postprocess: apply the light post-processing.
+    """
+
+    sampler: str | None = None
+    steps: int | None = None
+    guidance_scale: float = 2.5
+    join: str = "auto"
+    grasp_guidance_scale: float = 2.0
+    guidance_through_network: bool = False
+    grasp_frames: int | None = None
+    num_frames: int | None = None
+    postprocess: bool = True
+
+
+@dataclass
+class GraspReference:
+    """A target grasp in the object's frame for grasp guidance (per hand).
+
+    ``hands[side]`` holds ``global_orient`` (3,), ``transl`` (3,) and ``hand_pose`` (45,)
+    (applied axis-angle) of the hand model's parameters with the object at its rest pose and its
+    base centre at the origin.
+    """
+
+    hands: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+
+    @classmethod
+    def load(cls, path: str | Path) -> GraspReference:
+        """Read ``.npz`` (keys ``<side>_global_orient``, ``<side>_transl``, ``<side>_hand_pose``)
+        or ``.json`` (``{"right": {"global_orient": [...], ...}}``)."""
+        path = Path(path)
+        if not path.is_file():
+            raise PipelineError(
+                f"grasp reference {path} not found; pass an existing .npz or .json file"
+            )
+        try:
+            if path.suffix == ".json":
+                raw = json.loads(path.read_text())
+                hands = {
+                    s: {k: np.asarray(v, np.float64) for k, v in d.items()} for s, d in raw.items()
+                }
+            else:
+                with np.load(path, allow_pickle=False) as z:
+                    hands = {}
+                    for side in ("right", "left"):
+                        keys = [f"{side}_{k}" for k in ("global_orient", "transl", "hand_pose")]
+                        if all(k in z.files for k in keys):
+                            hands[side] = {
+                                k.split("_", 1)[1]: z[k].astype(np.float64) for k in keys
+                            }
+        except (ValueError, OSError, json.JSONDecodeError) as exc:
+            raise PipelineError(f"cannot read grasp reference {path}: {exc}") from exc
+        ref = cls(hands)
+        ref.validate(str(path))
+        return ref
+
+    def validate(self, where: str = "grasp reference") -> None:
+        if not self.hands or set(self.hands) - {"right", "left"}:
+            raise PipelineError(f"{where} must give a 'right' and/or 'left' hand")
+        shapes = {"global_orient": (3,), "transl": (3,), "hand_pose": (45,)}
+        for side, params in self.hands.items():
+            for key, shape in shapes.items():
+                value = params.get(key)
+                if value is None or value.shape != shape or not np.all(np.isfinite(value)):
+                    raise PipelineError(
+                        f"{where}: {side} {key} must be {shape} finite numbers; got "
+                        f"{None if value is None else value.shape}"
+                    )
+
+    def save(self, path: str | Path) -> None:
+        from hoisynth._io import atomic_save_npz
+
+        atomic_save_npz(
+            path, **{f"{s}_{k}": v for s, d in self.hands.items() for k, v in d.items()}
+        )
+
+
+@dataclass
+class StageOutputs:
+    """Raw features of both stages (before decoding).
+
+    Attributes:
+        grasp: (B, n_g, hands dims) grasping-stage features.
+        full: (B, n, D) whole-sequence features; its first ``grasp_frames`` frames are the
+            grasping stage's (imputed exactly, or inpainted and clamped at the transition).
+        mesh: the object as placed (resting on the table at the origin).
+        grasp_frames: n_g.
+        join: ``"impute"`` or ``"inpaint"``.
+    """
+
+    grasp: torch.Tensor
+    full: torch.Tensor
+    mesh: ObjectMesh
+    grasp_frames: int
+    join: str
+
+
+class StageModel:
+    """A trained stage: network (EMA weights), generative process and normalisation."""
+
+    def __init__(self, net: torch.nn.Module, process, config) -> None:  # noqa: ANN001
+        self.net = net.eval()
+        self.process = process
+        self.config = config
+        norm = config.data.normalization or {}
+        if "mean" not in norm or "std" not in norm:
+            raise PipelineError("the checkpoint has no normalisation statistics; retrain it")
+        self.mean = torch.as_tensor(np.asarray(norm["mean"], np.float32))
+        self.std = torch.as_tensor(np.asarray(norm["std"], np.float32))
+        self.info = norm
+
+    @classmethod
+    def load(cls, path: str | Path) -> StageModel:
+        from hoisynth.training.checkpoint import load_for_inference
+
+        net, process, config = load_for_inference(path)
+        return cls(net, process, config)
+
+    @property
+    def kind(self) -> str:
+        return "flow" if type(self.process).__name__ == "FlowMatching" else "diffusion"
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.std + self.mean
+
+    def sampler_for(self, name: str | None) -> str | None:
+        if name in (None, ""):
+            return None
+        if name == "flow":
+            name = "euler"
+        if name == "diffusion":
+            name = "ddim"
+        flow_solvers = ("euler", "midpoint", "heun")
+        if (self.kind == "flow") != (name in flow_solvers):
+            raise PipelineError(
+                f"sampler {name!r} does not fit this {self.kind} model; use "
+                + ("euler, midpoint or heun" if self.kind == "flow" else "ddpm or ddim")
+            )
+        return name
+
+
+def _object_mesh(obj: ObjectMesh | str | Path) -> ObjectMesh:
+    """An ObjectMesh from a mesh, a mesh file or a built-in object name."""
+    if isinstance(obj, ObjectMesh):
+        return obj
+    text = str(obj)
+    if Path(text).suffix.lower() in (".obj", ".ply", ".stl", ".glb", ".gltf", ".off"):
+        return ObjectMesh.load(text)
+    from hoisynth.data.objects import builtin_object
+
+    return builtin_object(text).to_object_mesh()
+
+
+def rest_on_table(mesh: ObjectMesh) -> ObjectMesh:
+    """The mesh moved so its bounding box is centred in x, y and its lowest point is at z = 0."""
+    lo, hi = mesh.bounds
+    shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+    matrix = np.eye(4)
+    matrix[:3, 3] = shift
+    return mesh.transformed(matrix)
+
+
+def check_prompt(text: str) -> str:
+    if not isinstance(text, str) or not text.strip():
+        raise PipelineError(
+            "the prompt is empty; describe the motion, e.g. 'The person lifts the mug.'"
+        )
+    if len(text) > MAX_PROMPT_CHARS:
+        raise PipelineError(
+            f"the prompt has {len(text)} characters; keep it under {MAX_PROMPT_CHARS} (one or two sentences)"
+        )
+    return text.strip()
+
+
+class HOIPipeline:
+    """Text + object -> :class:`HOISequence` samples (see the module docstring).
+
+    Build it with :meth:`from_pretrained`; call :meth:`generate`.
+    """
+
+    #: Where the object rests in the generated scene (base centre, metres, world frame).
+    object_position = np.array([0.0, 0.04, 0.0])
+
+    def __init__(
+        self, grasp: StageModel, full: StageModel, bps, hand_model=None, text_encoder=None
+    ) -> None:  # noqa: ANN001
+        from hoisynth.hands.openhand import OpenHand
+
+        self.grasp = grasp
+        self.full = full
+        self.bps = bps
+        self.hand_model = hand_model or OpenHand()
+        self._text_encoder = text_encoder
+        data = full.config.data
+        self.codec = FeatureCodec(
+            self.hand_model,
+            FeatureConfig(data.distance_mode, data.num_pca_comps, include_object=True),  # type: ignore[arg-type]
+        )
+        if grasp.config.data.feature_dim != self.codec.dim - self.codec.config.object_dim:
+            raise PipelineError(
+                "the grasp and interaction checkpoints use different feature variants"
+            )
+        self.fps = float(data.fps)
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def from_pretrained(cls, name_or_path: str | Path = "default", hand_model=None) -> HOIPipeline:  # noqa: ANN001
+        """Load ``"default"`` (the model shipped in the package) or a folder with ``grasp/``,
+        ``full/`` (checkpoints of ``hoisynth train``) and ``bps.npz``."""
+        from hoisynth.geometry.bps import BPSBasis
+
+        root = DEFAULT_MODEL_DIR if str(name_or_path) == "default" else Path(name_or_path)
+        if not root.is_dir():
+            raise PipelineError(
+                f"model folder {root} not found; pass 'default' or a folder with grasp/, full/ and bps.npz"
+            )
+        for part in ("grasp", "full", "bps.npz"):
+            if not (root / part).exists():
+                raise PipelineError(
+                    f"model folder {root} has no {part}; it must hold grasp/, full/ and bps.npz "
+                    "(see `hoisynth train --help`)"
+                )
+        try:
+            grasp = StageModel.load(root / "grasp")
+            full = StageModel.load(root / "full")
+        except HoisynthError as exc:
+            raise PipelineError(f"cannot load the model in {root}: {exc}") from exc
+        return cls(grasp, full, BPSBasis.load(root / "bps.npz"), hand_model=hand_model)
+
+    @property
+    def text_encoder(self):  # noqa: ANN201
+        if self._text_encoder is None:
+            from hoisynth.text import get_text_encoder
+
+            self._text_encoder = get_text_encoder(self.full.config.data.text_encoder)
+        return self._text_encoder
+
+    # ------------------------------------------------------------------ conditions
+    def condition(self, text: str, mesh: ObjectMesh, num: int, frames: int):  # noqa: ANN201
+        from hoisynth.models.conditioning import Condition
+
+        emb = self.text_encoder.encode([text])
+        code = torch.as_tensor(self.bps.encode(mesh), dtype=torch.float32)[None]
+        mask = torch.ones(num, frames, dtype=torch.bool)
+        return Condition(
+            text_tokens=emb.tokens.expand(num, -1, -1),
+            text_mask=emb.mask.expand(num, -1),
+            text_pooled=emb.pooled.expand(num, -1),
+            object_code=code.expand(num, -1),
+            frame_mask=mask,
+        )
+
+    def _grasp_target(
+        self, reference: GraspReference, mesh: ObjectMesh
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised target values and a column mask of the grasping stage's last frame."""
+        from hoisynth.data.dataset import hands_only_columns
+        from hoisynth.geometry.rotations import axis_angle_to_rotation_6d
+
+        cfg = self.codec.config
+        sl = cfg.slices()
+        cols = hands_only_columns(cfg)
+        target = torch.zeros(cfg.dim)
+        use = torch.zeros(cfg.dim, dtype=torch.bool)
+        for side, params in reference.hands.items():
+            world_transl = params["transl"] + self.object_position
+            target[sl[f"{side}.transl"]] = torch.as_tensor(
+                world_transl - self.object_position, dtype=torch.float32
+            )
+            target[sl[f"{side}.rot6d"]] = axis_angle_to_rotation_6d(
+                torch.as_tensor(params["global_orient"], dtype=torch.float32)
+            )
+            data = self.hand_model.model_data(side)
+            mean = 0.0 if self.hand_model.flat_hand_mean else data.pca_mean
+            comps = data.pca_components[: cfg.num_pca_comps]
+            pca = (params["hand_pose"] - mean) @ np.linalg.pinv(comps)
+            target[sl[f"{side}.pose"]] = torch.as_tensor(pca, dtype=torch.float32)
+            for key in ("transl", "rot6d", "pose"):
+                use[sl[f"{side}.{key}"]] = True
+        target, use = target[cols], use[cols]
+        return self.grasp.normalize(target), use
+
+    # ------------------------------------------------------------------ generation
+    def generate_features(
+        self,
+        text: str,
+        object_mesh: ObjectMesh | str | Path,
+        num_samples: int = 1,
+        seed: int = 0,
+        config: GenerationConfig | None = None,
+        grasp_reference: GraspReference | None = None,
+    ) -> StageOutputs:
+        """Run both stages; return raw (de-normalised) features of each (see :class:`StageOutputs`)."""
+        from hoisynth.generative import sampling as gs
+
+        cfg = config or GenerationConfig()
+        text = check_prompt(text)
+        if not 1 <= num_samples <= 256:
+            raise PipelineError(f"num_samples must be between 1 and 256, got {num_samples}")
+        mesh = rest_on_table(_object_mesh(object_mesh))
+        gen = torch.Generator().manual_seed(int(seed))
+        g_len = self.grasp.config.data.num_frames
+        f_len = self.full.config.data.num_frames
+        n_g = int(cfg.grasp_frames or self.full.info.get("median_grasp_frames", 35))
+        n = int(cfg.num_frames or self.full.info.get("median_frames", 150))
+        if not 2 <= n_g <= g_len or not n_g < n <= f_len:
+            raise PipelineError(
+                f"frames must satisfy 2 <= grasp_frames ({n_g}) <= {g_len} and grasp_frames < "
+                f"num_frames ({n}) <= {f_len}"
+            )
+        # ---- stage 1: grasping (hands only, window of g_len with n_g real frames)
+        cond_g = self.condition(text, mesh, num_samples, g_len)
+        cond_g.frame_mask[:, n_g:] = False
+        callback = None
+        if grasp_reference is not None:
+            grasp_reference.validate()
+            target, use = self._grasp_target(grasp_reference, mesh)
+            last = n_g - 1
+
+            def goal(x: torch.Tensor) -> torch.Tensor:
+                diff = (x[:, last, :] - target) * use
+                return (diff**2).sum(-1)
+
+            # The goal's gradient w.r.t. the clean estimate, applied to the state with the
+            # process's own step weight (beta_t, or dtau for flow): cheap and stable even for a
+            # small network. ``guidance_through_network`` backpropagates through the network
+            # instead (DiffH2O eq. 6, dense signal for all frames).
+            callback = gs.gradient_guidance(
+                goal,
+                cfg.grasp_guidance_scale,
+                through_network=cfg.guidance_through_network,
+                weight="process",
+            )
+        with torch.no_grad() if callback is None else torch.enable_grad():
+            xg = gs.sample(
+                self.grasp.process,
+                self.grasp.net,
+                (num_samples, g_len, self.grasp.mean.numel()),
+                cond_g,
+                sampler=self.grasp.sampler_for(cfg.sampler),
+                steps=cfg.steps,
+                guidance_scale=cfg.guidance_scale,
+                generator=gen,
+                callback=callback,
+            ).detach()
+        grasp_raw = self.grasp.denormalize(xg)[:, :n_g]  # (B, n_g, hands dims)
+        # ---- stage 2: whole sequence with the grasp prefix known
+        cols = torch.as_tensor(np.arange(self.codec.config.object_dim, self.codec.dim))
+        prefix = torch.zeros(num_samples, f_len, self.codec.dim)
+        prefix[:, :n_g, cols] = grasp_raw
+        sl = self.codec.config.slices()
+        prefix[:, :n_g, sl["object.rot6d"]] = torch.tensor(
+            [1.0, 0, 0, 0, 1.0, 0]
+        )  # static, upright
+        values = self.full.normalize(prefix)
+        known = torch.zeros(num_samples, f_len, self.codec.dim, dtype=torch.bool)
+        known[:, :n_g] = True
+        join = cfg.join
+        if join == "auto":
+            join = "impute" if self.full.kind == "diffusion" else "inpaint"
+        if join == "impute":
+            callback2 = gs.impute_clean(values, known)
+        elif join == "inpaint":
+            transition = torch.zeros_like(known)
+            transition[:, n_g - 1] = True
+            callback2 = gs.compose(
+                gs.soft_inpaint(values, known, until=0.9), gs.hard_clamp(values, transition)
+            )
+        else:
+            raise PipelineError(f"unknown join {cfg.join!r}; use auto, impute or inpaint")
+        cond_f = self.condition(text, mesh, num_samples, f_len)
+        cond_f.frame_mask[:, n:] = False
+        with torch.no_grad():
+            xf = gs.sample(
+                self.full.process,
+                self.full.net,
+                (num_samples, f_len, self.codec.dim),
+                cond_f,
+                sampler=self.full.sampler_for(cfg.sampler),
+                steps=cfg.steps,
+                guidance_scale=cfg.guidance_scale,
+                generator=gen,
+                callback=callback2,
+            )
+        full_raw = self.full.denormalize(xf)[:, :n]
+        if join == "impute":  # the prefix is exactly the grasp stage's output
+            full_raw[:, :n_g] = prefix[:, :n_g]
+        return StageOutputs(grasp_raw.double(), full_raw.double(), mesh, n_g, join)
+
+    def generate(
+        self,
+        text: str,
+        object_mesh: ObjectMesh | str | Path,
+        num_samples: int = 1,
+        seed: int = 0,
+        config: GenerationConfig | None = None,
+        grasp_reference: GraspReference | None = None,
+    ) -> list[HOISequence]:
+        """Generate ``num_samples`` motions for ``text`` and ``object_mesh`` (deterministic per seed)."""
+        cfg = config or GenerationConfig()
+        t0 = time.perf_counter()
+        res = self.generate_features(text, object_mesh, num_samples, seed, cfg, grasp_reference)
+        seconds = time.perf_counter() - t0
+        out = []
+        for b in range(num_samples):
+            seq = self._decode(
+                res.full[b].numpy(), res.mesh, check_prompt(text), res.grasp_frames, cfg
+            )
+            velocity = self.transition_wrist_velocity(seq, res.grasp_frames - 1)
+            seq.metadata.update(
+                seed=int(seed), sample=b, sampler=cfg.sampler or self.full.kind, steps=cfg.steps,
+                guidance_scale=cfg.guidance_scale, join=res.join, seconds=round(seconds / num_samples, 4),
+                grasp_guidance=grasp_reference is not None, transition_wrist_velocity=velocity,
+            )  # fmt: skip
+            out.append(seq)
+        return out
+
+    def transition_wrist_velocity(self, seq: HOISequence, frame: int) -> dict[str, float]:
+        """Wrist speed (m/s) per hand across the grasp/interaction transition frame."""
+        frames = np.array([max(frame - 1, 0), min(frame + 1, seq.num_frames - 1)])
+        outs = seq.hand_outputs(self.hand_model, frames=frames)
+        dt = (frames[1] - frames[0]) / seq.fps
+        return {
+            s: round(float((o.joints[1, 0] - o.joints[0, 0]).norm()) / dt, 4)
+            for s, o in outs.items()
+        }
+
+    def _decode(
+        self, features: np.ndarray, mesh: ObjectMesh, text: str, n_g: int, cfg: GenerationConfig
+    ) -> HOISequence:
+        frames = features.shape[0]
+        zeros = np.zeros((frames, 3), np.float32)
+        template = HOISequence(
+            fps=self.fps,
+            object_name=mesh.name,
+            object_vertices=mesh.vertices.astype(np.float32),
+            object_faces=mesh.faces.astype(np.int64),
+            object_transl=zeros + self.object_position.astype(np.float32),
+            object_orient=zeros,
+            hands={
+                s: HandTrack(zeros, np.zeros((frames, 45), np.float32), zeros)
+                for s in ("right", "left")
+            },
+            hand_model=self.hand_model.name,
+            texts={"detailed": [text]},
+            labels={"grasp_frame": n_g - 1},
+            metadata={"generator": "hoisynth.pipeline"},
+        )
+        seq = self.codec.decode(features, template, reference_position=self.object_position)
+        if cfg.postprocess:
+            seq = postprocess(seq, mesh, n_g - 1)
+        seq.validate()
+        return seq
+
+
+def postprocess(
+    seq: HOISequence, mesh: ObjectMesh, grasp_frame: int, sigma: float = 1.0
+) -> HOISequence:
+    """Light clean-up: object exactly static until the grasp, never below the table, and
+    Gaussian-smoothed translations (``sigma`` frames)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    from hoisynth.geometry.rotations import axis_angle_to_matrix
+
+    obj_t = np.asarray(seq.object_transl, np.float64).copy()
+    obj_r = np.asarray(seq.object_orient, np.float64).copy()
+    obj_t[: grasp_frame + 1] = obj_t[0]
+    obj_r[: grasp_frame + 1] = 0.0
+    obj_t[: grasp_frame + 1, 2] = 0.0
+    if sigma > 0 and len(obj_t) > grasp_frame + 2:
+        tail = slice(grasp_frame + 1, None)
+        obj_t[tail] = gaussian_filter1d(obj_t[tail], sigma, axis=0, mode="nearest")
+    rot = axis_angle_to_matrix(torch.as_tensor(obj_r)).numpy()
+    lowest = np.einsum("tij,vj->tvi", rot, mesh.vertices)[..., 2].min(axis=1) + obj_t[:, 2]
+    obj_t[:, 2] -= np.minimum(lowest, 0.0)
+    hands = {}
+    for side, track in seq.hands.items():
+        transl = np.asarray(track.transl, np.float64)
+        if sigma > 0:
+            transl = gaussian_filter1d(transl, sigma, axis=0, mode="nearest")
+        hands[side] = HandTrack(
+            track.global_orient,
+            track.hand_pose,
+            transl.astype(np.float32),
+            track.betas,
+            track.scale,
+            track.present,
+        )
+    from dataclasses import replace
+
+    return replace(
+        seq,
+        object_transl=obj_t.astype(np.float32),
+        object_orient=obj_r.astype(np.float32),
+        hands=hands,
+    )
+
+
+def summarize(seqs: list[HOISequence], hand_model, stride: int = 2) -> list[dict[str, Any]]:  # noqa: ANN001
+    """Quick physics figures per generated sample: penetration, contact and active hands."""
+    from hoisynth.data.stats import active_hands, hand_object_distances
+    from hoisynth.geometry.mesh import ObjectMesh
+    from hoisynth.geometry.sdf_grid import SDFGrid
+
+    rows = []
+    for seq in seqs:
+        mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+        sdf = SDFGrid.from_mesh(mesh, resolution=64, padding=0.02)
+        frames = np.arange(0, seq.num_frames, stride)
+        dist = hand_object_distances(seq, hand_model, frames, sdf)
+        depth = np.concatenate([np.maximum(-d.min(axis=1), 0.0) for d in dist.values()])
+        contact = np.mean([(np.abs(d) < 0.005).mean() for d in dist.values()])
+        label, fraction = active_hands(seq, hand_model, stride=stride, sdf=sdf)
+        rows.append({
+            "mean_penetration_mm": round(float(depth.mean()) * 1000, 3),
+            "max_penetration_mm": round(float(depth.max()) * 1000, 3),
+            "contact_ratio": round(float(contact), 4),
+            "active_hands": label,
+            "contact_fraction": {k: round(v, 3) for k, v in fraction.items()},
+        })  # fmt: skip
+    return rows

@@ -1,0 +1,75 @@
+"""Train both stages of a two-stage preset into one model folder.
+
+``hoisynth train --preset default --data DIR --out OUT`` trains the grasping stage into
+``OUT/grasp`` and the interaction/manipulation stage into ``OUT/full``, copies the dataset's BPS
+basis to ``OUT/bps.npz`` and writes ``OUT/model.json``; :class:`hoisynth.HOIPipeline` loads
+the folder (``--checkpoint OUT``). ``export_model`` makes the slim copy that ships in the
+package (EMA weights and configs only).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from hoisynth._io import atomic_write_text
+from hoisynth.errors import HoisynthError
+from hoisynth.training.config import TWO_STAGE_PRESETS
+
+
+def train_two_stage(
+    preset: str,
+    data: str | Path,
+    out: str | Path,
+    overrides: list[str] | tuple[str, ...] = (),
+    resume: bool = False,
+) -> Path:
+    """Train the two stages of ``preset`` on the dataset folder ``data`` into ``out``."""
+    from hoisynth.training.trainer import train_command
+
+    if preset not in TWO_STAGE_PRESETS:
+        raise HoisynthError(
+            f"{preset!r} is not a two-stage preset; use one of {sorted(TWO_STAGE_PRESETS)}"
+        )
+    if data is None:
+        raise HoisynthError("a two-stage preset needs --data DIR (a dataset folder)")
+    out = Path(out)
+    stage_presets = TWO_STAGE_PRESETS[preset]
+    for stage, name in zip(("grasp", "full"), stage_presets, strict=True):
+        stage_overrides = [o for o in overrides if not o.startswith(("grasp.", "full."))]
+        stage_overrides += [o.split(".", 1)[1] for o in overrides if o.startswith(f"{stage}.")]
+        stage_overrides.append(f"data.path={data}")
+        train_command(None, name, resume and (out / stage).exists(), out / stage, stage_overrides)
+    from hoisynth.geometry.bps import BPSBasis
+
+    with np.load(Path(data) / "features" / "bps.npz", allow_pickle=False) as z:
+        BPSBasis(np.asarray(z["basis"], np.float64), float(z["radius"]), 0).save(out / "bps.npz")
+    atomic_write_text(
+        out / "model.json",
+        json.dumps({"preset": preset, "stages": stage_presets, "data": str(data)}, indent=2),
+    )
+    return out
+
+
+def export_model(run: str | Path, dest: str | Path) -> Path:
+    """Copy the latest checkpoint of each stage (EMA weights + config only) into ``dest``."""
+    from hoisynth.training.checkpoint import resolve_checkpoint
+
+    run, dest = Path(run), Path(dest)
+    tmp = dest.with_name(dest.name + ".tmp-export")
+    shutil.rmtree(tmp, ignore_errors=True)
+    for stage in ("grasp", "full"):
+        ckpt = resolve_checkpoint(run / stage)
+        (tmp / stage).mkdir(parents=True)
+        for name in ("config.json", "ema.safetensors"):
+            shutil.copy2(ckpt / name, tmp / stage / name)
+    for name in ("bps.npz", "model.json"):
+        if (run / name).is_file():
+            shutil.copy2(run / name, tmp / name)
+    if dest.exists():
+        shutil.rmtree(dest)
+    tmp.rename(dest)
+    return dest

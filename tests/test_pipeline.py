@@ -1,0 +1,148 @@
+"""Two-stage generation: joining the stages, grasp guidance, bad inputs, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from hoisynth.errors import HoisynthError
+from hoisynth.pipeline import GenerationConfig, GraspReference, HOIPipeline
+
+
+@pytest.fixture(scope="module")
+def pipe(tiny_model) -> HOIPipeline:
+    return HOIPipeline.from_pretrained(tiny_model)
+
+
+def test_generate_returns_valid_sequences_deterministically(pipe) -> None:
+    cfg = GenerationConfig(steps=6, num_frames=80, grasp_frames=30)
+    a = pipe.generate(
+        "The person lifts the glass with their right hand.", "glass_medium", 2, 0, cfg
+    )
+    b = pipe.generate(
+        "The person lifts the glass with their right hand.", "glass_medium", 2, 0, cfg
+    )
+    assert len(a) == 2 and all(s.num_frames == 80 for s in a)
+    for s in a:
+        s.validate()
+        assert s.labels["grasp_frame"] == 29
+        # Post-processing keeps the object still before the grasp and above the table.
+        assert np.allclose(s.object_transl[:30], s.object_transl[0])
+    np.testing.assert_array_equal(a[0].hands["right"].transl, b[0].hands["right"].transl)
+    c = pipe.generate(
+        "The person lifts the glass with their right hand.", "glass_medium", 1, 1, cfg
+    )
+    assert not np.array_equal(a[0].hands["right"].transl, c[0].hands["right"].transl)
+
+
+def test_imputation_keeps_the_grasp_prefix(pipe) -> None:
+    cfg = GenerationConfig(steps=6, num_frames=80, grasp_frames=30, join="impute")
+    res = pipe.generate_features("The person picks up the glass.", "glass_medium", 2, 3, cfg)
+    hands = slice(pipe.codec.config.object_dim, pipe.codec.dim)
+    torch.testing.assert_close(res.full[:, :30, hands], res.grasp, rtol=0, atol=1e-5)
+
+
+def test_inpainting_clamps_the_transition_frame_exactly(pipe) -> None:
+    cfg = GenerationConfig(steps=6, num_frames=80, grasp_frames=30, join="inpaint")
+    res = pipe.generate_features("The person picks up the glass.", "glass_medium", 2, 3, cfg)
+    hands = slice(pipe.codec.config.object_dim, pipe.codec.dim)
+    torch.testing.assert_close(res.full[:, 29, hands], res.grasp[:, 29], rtol=0, atol=1e-5)
+    # Frames before the transition are only softly inpainted: not forced equal.
+    assert res.grasp.shape == (2, 30, pipe.codec.dim - pipe.codec.config.object_dim)
+
+
+def test_grasp_guidance_moves_toward_the_reference(pipe, tiny_dataset) -> None:
+    grasps = np.load(tiny_dataset / "grasps.npz")
+    k = int(
+        np.flatnonzero((grasps["object_name"] == "glass_medium") & (grasps["side"] == "right"))[0]
+    )
+    ref = GraspReference({"right": {
+        "global_orient": grasps["global_orient"][k], "transl": grasps["transl"][k],
+        "hand_pose": grasps["hand_pose"][k]}})  # fmt: skip
+    sl = pipe.codec.config.slices()
+    cols = slice(sl["right.transl"].start - pipe.codec.config.object_dim,
+                 sl["right.transl"].stop - pipe.codec.config.object_dim)  # fmt: skip
+    target = torch.as_tensor(grasps["transl"][k])
+
+    def error(scale: float | None) -> float:
+        cfg = GenerationConfig(
+            steps=8, num_frames=60, grasp_frames=30, grasp_guidance_scale=scale or 0
+        )
+        res = pipe.generate_features("The person grasps the glass.", "glass_medium", 4, 5, cfg,
+                                     ref if scale else None)  # fmt: skip
+        return float((res.grasp[:, -1, cols] - target).norm(dim=-1).mean())
+
+    free, guided = error(None), error(3.0)
+    assert guided < 0.7 * free, (free, guided)
+
+
+def test_grasp_reference_files(tmp_path) -> None:
+    ref = GraspReference({"left": {"global_orient": np.zeros(3), "transl": np.ones(3) * 0.1,
+                                   "hand_pose": np.zeros(45)}})  # fmt: skip
+    ref.save(tmp_path / "g.npz")
+    back = GraspReference.load(tmp_path / "g.npz")
+    np.testing.assert_array_equal(back.hands["left"]["transl"], ref.hands["left"]["transl"])
+    (tmp_path / "bad.json").write_text(json.dumps({"right": {"global_orient": [0, 0]}}))
+    with pytest.raises(HoisynthError, match="right global_orient"):
+        GraspReference.load(tmp_path / "bad.json")
+    with pytest.raises(HoisynthError, match="not found"):
+        GraspReference.load(tmp_path / "none.npz")
+
+
+def test_bad_inputs_fail_clearly(pipe, tmp_path) -> None:
+    cfg = GenerationConfig(steps=2, num_frames=60, grasp_frames=30)
+    with pytest.raises(HoisynthError, match="prompt is empty"):
+        pipe.generate("   ", "glass_medium", config=cfg)
+    with pytest.raises(HoisynthError, match="characters"):
+        pipe.generate("lift " * 400, "glass_medium", config=cfg)
+    with pytest.raises(HoisynthError, match="unknown"):
+        pipe.generate("The person lifts it.", "no_such_object", config=cfg)
+    with pytest.raises(HoisynthError, match="does not exist|not found|missing"):
+        pipe.generate("The person lifts it.", str(tmp_path / "missing.obj"), config=cfg)
+    with pytest.raises(HoisynthError, match="sampler"):
+        pipe.generate(
+            "The person lifts it.", "glass_medium", config=GenerationConfig(sampler="ddpm")
+        )
+    with pytest.raises(HoisynthError, match="model folder"):
+        HOIPipeline.from_pretrained(tmp_path)
+
+
+def test_cli_generate_writes_samples_and_leaves_no_partial_output(tiny_model, tmp_path) -> None:
+    from hoisynth.cli import app
+
+    runner = CliRunner()
+    out = tmp_path / "out"
+    args = ["generate", "The person lifts the glass with their left hand.", "--object",
+            "glass_medium", "--checkpoint", str(tiny_model), "--steps", "4", "--frames", "60",
+            "--num-samples", "2", "--out", str(out), "--no-html"]  # fmt: skip
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert [s["file"] for s in summary["prompts"][0]["samples"]] == [
+        "sample_00.npz",
+        "sample_01.npz",
+    ]
+    assert {"mean_penetration_mm", "contact_ratio", "active_hands"} <= set(
+        summary["prompts"][0]["samples"][0]
+    )
+    broken = tmp_path / "broken.obj"
+    broken.write_text("v 0 0 0\nv 1 0 0\nf 1 2 3\n")
+    for bad in (
+        ["--object", str(broken)],
+        ["--object", "nope_object"],
+        ["--checkpoint", str(tmp_path)],
+    ):
+        target = tmp_path / f"bad{len(list(tmp_path.iterdir()))}"
+        r = runner.invoke(app, ["generate", "The person lifts it.", "--steps", "2", "--out",
+                                str(target), "--checkpoint", str(tiny_model), *bad])  # fmt: skip
+        assert r.exit_code == 2, r.output
+        assert "error:" in r.output and len(r.output.strip().splitlines()) == 1
+        assert not target.exists() or not any(target.iterdir())
+    r = runner.invoke(
+        app, ["generate", "", "--out", str(tmp_path / "e"), "--checkpoint", str(tiny_model)]
+    )
+    assert r.exit_code == 2 and "empty" in r.output
