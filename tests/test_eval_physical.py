@@ -246,11 +246,30 @@ def test_physical_metrics_sequence_invariance_and_stride(hand):
     s = m.summary()
     assert s["iv_cm3"] == pytest.approx(direct.iv_cm3.mean())
     assert s["right_iv_cm3"] == s["iv_cm3"]  # one hand: the hand average is that hand
-    # Phy: the slab stands on the ground; the hand only reaches
-    # the slab at the end, so with the interaction from frame 0 the contact test fails.
-    assert m.phy_above_ground and not m.phy_contact and s["phy"] == 0.0
-    late = P.physical_metrics(seq, hand, config=cfg, interaction_start=t - 1)
+    # Phy, literal phase (every frame from the interaction start): the slab stands on the
+    # ground; the hand only reaches it at the end, so from frame 0 the contact test fails.
+    literal = P.PhysicalConfig(pitch_m=0.003, phy_phase="after_grasp")
+    m_lit = P.physical_metrics(seq, hand, config=literal)
+    assert m_lit.phy_above_ground and not m_lit.phy_contact and m_lit.summary()["phy"] == 0.0
+    late = P.physical_metrics(seq, hand, config=literal, interaction_start=t - 1)
     assert late.phy_contact and late.phy and late.interaction_start_source == "argument"
+    # Default "held" phase: the slab never leaves the table, so no frame needs a hand.
+    assert m.phy and s["phy"] == 1.0
+    # Lift the slab while the hand is still away: those frames need a hand and fail; from the
+    # last frame on (hand touching) it passes, with joints or with vertices.
+    lifted = HOISequence(
+        object_transl=np.stack(
+            [np.zeros(t), np.zeros(t), np.r_[0, 0, 0.01 * np.ones(t - 2)]], 1
+        ).astype(np.float32),
+        object_orient=np.zeros((t, 3), np.float32),
+        hands={"right": HandTrack(orient, pose, transl + [0, 0, 0.01])},
+        **base,
+    )
+    assert not P.physical_metrics(lifted, hand, config=cfg).phy_contact
+    assert P.physical_metrics(lifted, hand, config=cfg, interaction_start=t - 1).phy_contact
+    by_vertex = P.PhysicalConfig(pitch_m=0.003, phy_points="vertices")
+    assert P.physical_metrics(lifted, hand, config=by_vertex, interaction_start=t - 1).phy
+    assert not P.physical_metrics(lifted, hand, config=by_vertex).phy
     sunk = HOISequence(
         object_transl=np.tile([0, 0, -0.01], (t, 1)).astype(np.float32),
         object_orient=np.zeros((t, 3), np.float32),

@@ -292,3 +292,10 @@ def test_payload_json_escapes_html(seq: HOISequence) -> None:
     text = payload_to_json(p)
     assert "<" not in text and "\u2028" not in text
     assert json.loads(text)["sequences"][0]["texts"]["simple"] == ["a </script> b \u2028"]
+
+
+def test_sequence_without_present_hands_still_encodes() -> None:
+    box_seq = _box_sequence(np.array([0.02, 0.02, 0.02]), frames=4)
+    (dec,) = decode_payload(build_payload(box_seq, hand_model()))
+    assert dec.hand_vertices == {} and dec.num_frames == 4
+    assert dec.object_faces.shape == (12, 3)

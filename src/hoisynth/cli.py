@@ -118,6 +118,53 @@ def bench_sampling(
     typer.echo(format_sampling_table(rows, backbone))
 
 
+@bench_app.command("eval")
+@user_errors
+def bench_eval(
+    frames: Annotated[int, typer.Option(help="Frames of the test sequence.")] = 200,
+    pitch: Annotated[float, typer.Option(help="Voxel pitch of IV in metres.")] = 0.005,
+) -> None:
+    """Seconds per sequence of the physical metrics on every frame (two hands)."""
+    from hoisynth.eval import benchmark_physical
+
+    typer.echo(benchmark_physical(num_frames=frames, pitch_m=pitch).summary())
+
+
+@bench_app.command("generate")
+@user_errors
+def bench_generate(
+    text: Annotated[
+        str, typer.Option(help="Prompt.")
+    ] = "The person picks up the mug with their right hand and drinks from it.",
+    object_: Annotated[
+        str, typer.Option("--object", help="Object name or mesh file.")
+    ] = "mug_medium",
+    checkpoint: Annotated[str, typer.Option(help="Model folder or 'default'.")] = "default",
+    repeats: Annotated[int, typer.Option(help="Timed generations after the first.")] = 3,
+) -> None:
+    """End-to-end time of one sequence: model and text-encoder load, then generation."""
+    import time
+
+    t0 = time.perf_counter()
+    from hoisynth.pipeline import HOIPipeline
+
+    pipe = HOIPipeline.from_pretrained(checkpoint)
+    t1 = time.perf_counter()
+    pipe.text_encoder  # noqa: B018 - load it now, to time it
+    t2 = time.perf_counter()
+    pipe.generate(text, object_, 1, 0)
+    t3 = time.perf_counter()
+    times = []
+    for k in range(repeats):
+        s = time.perf_counter()
+        pipe.generate(text, object_, 1, k + 1)
+        times.append(time.perf_counter() - s)
+    typer.echo(f"model load {t1 - t0:.3f} s, text encoder load {t2 - t1:.3f} s, "
+               f"first sequence {t3 - t2:.3f} s; end to end (load + first) {t3 - t0:.3f} s")  # fmt: skip
+    if times:
+        typer.echo(f"next sequences: median {sorted(times)[len(times) // 2]:.3f} s over {repeats}")
+
+
 # ---------------------------------------------------------------- hands
 @hands_app.command("render")
 @user_errors
@@ -242,6 +289,56 @@ def render(
     path = render_file(sequence, out, views=views, fps=fps, time_coding=time_coding,
                        stride=stride, width=width, height=height)  # fmt: skip
     typer.echo(f"wrote {path}")
+
+
+@app.command()
+@user_errors
+def view(
+    paths: Annotated[list[Path], typer.Argument(help="HOISequence .npz files to show.")],
+    port: Annotated[int, typer.Option(help="Port on 127.0.0.1 (0: any free port).")] = 0,
+    overlay: Annotated[
+        bool, typer.Option(help="Overlay the sequences instead of side by side.")
+    ] = False,
+) -> None:
+    """Serve a local 3D viewer page (127.0.0.1 only) for one or several sequences."""
+    from hoisynth.viz.web import serve
+
+    serve(paths, port=port, layout="overlay" if overlay else "side",
+          on_ready=lambda url: typer.echo(f"viewer at {url} (Ctrl-C to stop)"))  # fmt: skip
+
+
+@app.command("export-html")
+@user_errors
+def export_html_cmd(
+    paths: Annotated[list[Path], typer.Argument(help="HOISequence .npz file(s).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="HTML file to write.")],
+    title: Annotated[str | None, typer.Option(help="Page title.")] = None,
+) -> None:
+    """Write one self-contained HTML page that plays the sequence(s) offline in any browser."""
+    from hoisynth.data.sequence import HOISequence
+    from hoisynth.viz.web import export_html
+
+    path = export_html([HOISequence.load(p) for p in paths], out, title=title)
+    typer.echo(f"wrote {path}")
+
+
+@app.command("eval")
+@user_errors
+def eval_cmd(
+    generated: Annotated[Path, typer.Option(help="Folder of generated HOISequence files.")],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Report path (writes .md, .csv, .json).")
+    ],
+    reference: Annotated[
+        Path | None, typer.Option(help="Folder of reference (ground-truth) sequences.")
+    ] = None,
+) -> None:
+    """Physical, motion and text-controllability metrics of a folder of sequences."""
+    from hoisynth.eval import evaluate_folder
+
+    report = evaluate_folder(generated, reference)
+    report.save(out)
+    typer.echo(report.to_markdown())
 
 
 @seq_app.command("info")

@@ -1,7 +1,7 @@
 """Render the viewer screenshots in docs/images with headless Chromium (not a test).
 
 Builds a grasp-and-lift of a mug with the grasp synthesiser (a "ground truth" grasping the body,
-a "generated" one hooking the handle), exports the viewer page and screenshots it:
+a "generated" one, from another seed, at the handle), exports the viewer page and screenshots it:
 
 - ``viewer_single.png``: one sequence, at a frame where the hand holds the mug (contacts red);
 - ``viewer_compare.png``: ground truth and generated side by side.
@@ -114,7 +114,7 @@ def main() -> None:
     parser.add_argument("--distance", type=float, default=0.55, help="camera distance (metres)")
     args = parser.parse_args()
     seqs = []
-    specs = (("gt", 1, "power", 0, "ground_truth"), ("gen", 0, "hook", 0, "generated"))
+    specs = (("gt", 1, "power", 0, "ground_truth"), ("gen", 0, "power", 1, "generated"))
     for name, region, kind, seed, role in specs:
         path = args.cache / f"{name}.npz" if args.cache else None
         if path is not None and path.is_file():

@@ -76,12 +76,37 @@ def hands_only_columns(config: FeatureConfig) -> np.ndarray:
     return np.arange(full.object_dim, full.dim)
 
 
+_FEATURE_WORKER: dict[str, object] = {}
+
+
+def _feature_worker_init(config: FeatureConfig, default_hand: bool, hand_model=None) -> None:  # noqa: ANN001
+    from hoisynth.hands.openhand import OpenHand
+
+    torch.set_num_threads(1)
+    hand = OpenHand() if default_hand or hand_model is None else hand_model
+    _FEATURE_WORKER.update(codec=FeatureCodec(hand, config), meshes={})
+
+
+def _feature_worker(path: str) -> tuple[np.ndarray, int, str, str]:
+    from hoisynth.geometry.mesh import ObjectMesh
+
+    seq = HOISequence.load(path)
+    meshes: dict = _FEATURE_WORKER["meshes"]  # type: ignore[assignment]
+    if seq.object_name not in meshes:
+        meshes[seq.object_name] = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+    mesh = meshes[seq.object_name]
+    features = _FEATURE_WORKER["codec"].encode(seq, mesh)  # type: ignore[attr-defined]
+    grasp = int(seq.labels.get("grasp_frame", 0))
+    return features, grasp, json.dumps(seq.texts), seq.object_name
+
+
 def prepare_features(
     directory: str | Path,
     stage: StageConfig | None = None,
     hand_model=None,  # noqa: ANN001
     text_encoder=None,  # noqa: ANN001
     progress: bool = True,
+    workers: int = 1,
 ) -> Path:
     """Compute (or reuse) the feature, BPS and text caches of a dataset folder."""
     from tqdm import tqdm
@@ -101,24 +126,34 @@ def prepare_features(
 
         hand_model = OpenHand()
     full_cfg = FeatureConfig(stage.distance_mode, stage.num_pca_comps, include_object=True)  # type: ignore[arg-type]
-    codec = FeatureCodec(hand_model, full_cfg)
     basis = BPSBasis.create(num_points=1024, seed=0)
-    features, offsets, grasp_frames, texts, objects, splits = [], [0], [], [], [], []
+    files = [str(directory / rec["file"]) for rec in records]
+    if workers > 1 and len(files) > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(
+            workers, _feature_worker_init, (full_cfg, hand_model is None)
+        ) as pool:
+            rows = list(tqdm(pool.imap(_feature_worker, files, chunksize=8), total=len(files),
+                             desc="features", unit="seq", disable=not progress))  # fmt: skip
+    else:
+        _feature_worker_init(full_cfg, hand_model is None, hand_model)
+        rows = [
+            _feature_worker(f)
+            for f in tqdm(files, desc="features", unit="seq", disable=not progress)
+        ]
+    features = [r[0] for r in rows]
+    offsets = np.concatenate([[0], np.cumsum([len(f) for f in features])])
+    grasp_frames = [r[1] for r in rows]
+    texts = [r[2] for r in rows]
+    objects = [r[3] for r in rows]
+    splits = [rec["split"] for rec in records]
     bps_codes: dict[str, np.ndarray] = {}
-    meshes: dict[str, ObjectMesh] = {}
-    for rec in tqdm(records, desc="features", unit="seq", disable=not progress):
-        seq = HOISequence.load(directory / rec["file"])
-        name = seq.object_name
-        if name not in meshes:
-            meshes[name] = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
-            bps_codes[name] = basis.encode(meshes[name]).astype(np.float32)
-        f = codec.encode(seq, meshes[name])
-        features.append(f)
-        offsets.append(offsets[-1] + len(f))
-        grasp_frames.append(int(seq.labels.get("grasp_frame", 0)))
-        texts.append(json.dumps(seq.texts))
-        objects.append(name)
-        splits.append(rec["split"])
+    for path, name in zip(files, objects, strict=True):
+        if name not in bps_codes:
+            seq = HOISequence.load(path)
+            mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+            bps_codes[name] = basis.encode(mesh).astype(np.float32)
     atomic_save_npz(
         feat_path,
         features=np.concatenate(features).astype(np.float32),
@@ -350,7 +385,12 @@ def dataset_from_config(data_config) -> HOIStageDataset:  # noqa: ANN001 - train
     if not (directory / "features" / f"{stage.variant}.npz").is_file():
         from hoisynth.text import get_text_encoder
 
-        prepare_features(directory, stage, text_encoder=get_text_encoder(data_config.text_encoder))
+        prepare_features(
+            directory,
+            stage,
+            text_encoder=get_text_encoder(data_config.text_encoder),
+            workers=int(data_config.options.get("feature_workers", 2)),
+        )
     return HOIStageDataset(
         directory, stage, split=data_config.split, text_encoder_name=data_config.text_encoder
     )

@@ -161,7 +161,7 @@ class FeatureCodec:
         if cfg.include_object:
             blocks.append(obj_t - ref)
             blocks.append(axis_angle_to_rotation_6d(torch.as_tensor(obj_r)).numpy())
-        outputs = seq.hand_outputs(self.hand_model)
+        outputs = seq.hand_outputs(self.hand_model, keypoints_only=True)
         for side in SIDES:
             track = seq.hands[side]
             if side not in outputs:  # an absent hand is all zeros

@@ -709,6 +709,7 @@ class HOISequence:
         hand_model: HandModel,
         frames: builtins.slice | np.ndarray | list[int] | None = None,
         check_model: bool = True,
+        keypoints_only: bool = False,
     ) -> dict[str, HandOutput]:
         """Pose every present hand with ``hand_model``, one batched ``forward`` call per hand.
 
@@ -724,6 +725,8 @@ class HOISequence:
             frames: optional index into the frame axis (slice, int list or array); default all.
             check_model: require ``hand_model.name`` to equal :attr:`hand_model` when it is one of
                 the known model names (betas and scale are model-specific).
+            keypoints_only: only the 21 keypoints are needed (models that support it skip
+                skinning the mesh; ``vertices`` then holds just the fingertips).
 
         Returns:
             side -> :class:`HandOutput` for B selected frames; absent hands are left out.
@@ -770,6 +773,7 @@ class HOISequence:
                 betas=tensor(track.betas) if track.betas.size else None,
                 scale=float(track.scale),
                 side=side,
+                **({"keypoints_only": True} if keypoints_only else {}),
             )
         return outputs
 

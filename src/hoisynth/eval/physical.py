@@ -48,16 +48,20 @@ Readings we had to make:
   vertical speeds exceed 1 cm/s while a hand has >= 7 vertices in contact), else the whole motion.
   By default (``phy_phase="held"``) only the interaction frames on which the object needs a hand
   count: it is lifted (lowest vertex more than 5 mm above the ground) or moving (fastest vertex
-  faster than 1 cm/s). Motions that put the object down and let go (every synthetic one, and many
-  GRAB clips) would otherwise all fail, although FlowHOI reports 95.6% for GRAB ground truth;
-  ``phy_phase="after_grasp"`` is the literal every-frame reading.
+  faster than 1 cm/s). Motions that put the object down and let go (as every motion of the
+  synthetic data set does) would otherwise all fail, while FlowHOI reports 95.6% for GRAB ground
+  truth;
+  ``phy_phase="after_grasp"`` is the literal every-frame reading. Joints are keypoints inside
+  the fingers except the five tips, so a grasp with the finger pads (70-100 vertices touching)
+  can still fail when no tip is within 5 mm; ``phy_points="vertices"`` asks for any vertex.
 - Frames with a stride: every per-frame quantity, including Phy's "every frame", uses only the
   evaluated frames; the ground test always uses all frames (it is cheap).
 
 Speed: hand vertices are moved into the object frame for all frames at once; a coarse signed
 distance grid of the object (trilinear, error at most sqrt(3) x its spacing because the signed
 distance is 1-Lipschitz) discards vertices that are certainly farther than ``delta``; only the
-rest get exact libigl distances and winding-number signs. The voxel inside-tests use exact ray
+rest get exact libigl distances, signed by pseudonormals (see
+:meth:`PreparedObject.signed_distance`). The voxel inside-tests use exact ray
 crossing counts on the lattice columns (:mod:`hoisynth.eval._scanline`) instead of per-voxel
 winding numbers (``iv_method="winding"`` runs the per-voxel reference, for checks).
 """
@@ -120,6 +124,8 @@ class PhysicalConfig:
         phy_phase: frames on which Phy requires a joint near the object: ``"held"`` (default)
             the interaction frames on which the object is lifted or moving, ``"after_grasp"``
             every interaction frame.
+        phy_points: ``"joints"`` (the 21 keypoints within ``phy_joint_threshold_m``, as
+            LatentHOI) or ``"vertices"`` (any hand vertex within ``contact_threshold_m``).
         support_tolerance_m: an object whose lowest vertex is within this height of the ground
             rests on it (``"held"``).
         still_speed_m_s: an object whose fastest vertex is slower than this is still.
@@ -136,6 +142,7 @@ class PhysicalConfig:
     ground_z_m: float = 0.0
     ground_tolerance_m: float = 0.001
     phy_phase: Literal["held", "after_grasp"] = "held"
+    phy_points: Literal["joints", "vertices"] = "joints"
     support_tolerance_m: float = 0.005
     still_speed_m_s: float = 0.01
     iv_method: Literal["scanline", "winding"] = "scanline"
@@ -158,6 +165,8 @@ class PhysicalConfig:
             self.in_contact_min_vertices < 1
         ):
             raise EvaluationError("in_contact_min_vertices must be an integer >= 1")
+        if self.phy_points not in ("joints", "vertices"):
+            raise EvaluationError(f"phy_points={self.phy_points!r}; use 'joints' or 'vertices'")
         if self.phy_phase not in ("held", "after_grasp"):
             raise EvaluationError(f"phy_phase={self.phy_phase!r}; use 'held' or 'after_grasp'")
         for name in ("support_tolerance_m", "still_speed_m_s"):
@@ -715,8 +724,12 @@ def physical_metrics(
         moving = np.append(step, step[-1:] if t > 1 else [0.0]) > cfg.still_speed_m_s
         lifted = min_z_t > cfg.ground_z_m + cfg.support_tolerance_m
         phase &= (moving | lifted)[frames]
-    joint_min = np.min([h.joint_min_distance_m for h in hands.values()], axis=0)
-    phy_contact = bool(np.all(joint_min[phase] <= cfg.phy_joint_threshold_m))
+    if cfg.phy_points == "joints":
+        nearest = np.min([h.joint_min_distance_m for h in hands.values()], axis=0)
+        near = nearest <= cfg.phy_joint_threshold_m
+    else:  # any hand vertex within the contact distance
+        near = np.any([h.contact_vertices > 0 for h in hands.values()], axis=0)
+    phy_contact = bool(np.all(near[phase]))
     return SequencePhysicalMetrics(
         hands=hands,
         frames=frames,

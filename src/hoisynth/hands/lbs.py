@@ -180,8 +180,13 @@ def skin(
     j_regressor: torch.Tensor,
     skin_weights: torch.Tensor,
     parents: Sequence[int] | torch.Tensor,
+    vertex_ids: torch.Tensor | None = None,
+    has_posedirs: bool = True,
 ) -> SkinningResult:
     """The full MANO pipeline: shape blend, joint regression, pose correctives, FK, LBS.
+
+    ``vertex_ids`` skins only those vertices (``vertices`` is then (B, len(ids), 3));
+    ``has_posedirs=False`` skips the pose correctives (a model whose posedirs are all zero).
 
     Args:
         full_pose: (B, J, 3) axis-angle per joint (root first) or (B, J, 3, 3) rotation matrices.
@@ -201,9 +206,24 @@ def skin(
         raise ValueError(
             f"full_pose must be (B, J, 3) or (B, J, 3, 3), got {tuple(full_pose.shape)}"
         )
-    v_shaped = shape_blend(betas, v_template, shapedirs)
-    rest = torch.einsum("jv,bvc->bjc", j_regressor, v_shaped)
-    offsets = torch.einsum("vcp,bp->bvc", posedirs, pose_feature(rot_mats))
+    batch = rot_mats.shape[0]
+    if not betas.requires_grad and torch.count_nonzero(betas) == 0:  # zero shape: skip the blend
+        v_shaped = v_template.expand(batch, -1, -1)
+        rest = (j_regressor @ v_template).expand(batch, -1, -1)
+    else:
+        v_shaped = shape_blend(betas, v_template, shapedirs)
+        rest = torch.einsum("jv,bvc->bjc", j_regressor, v_shaped)
+    if vertex_ids is not None:  # skin only these vertices (e.g. fingertips for keypoints)
+        v_shaped, posedirs, skin_weights = (
+            v_shaped[:, vertex_ids],
+            posedirs[vertex_ids],
+            skin_weights[vertex_ids],
+        )
+    offsets = (
+        None
+        if not has_posedirs
+        else torch.einsum("vcp,bp->bvc", posedirs, pose_feature(rot_mats))
+    )
     joints, rel = forward_kinematics(rot_mats, rest, parents)
     verts = linear_blend_skinning(v_shaped, offsets, rel, skin_weights)
     return SkinningResult(vertices=verts, joints=joints, rest_joints=rest, rel_transforms=rel)

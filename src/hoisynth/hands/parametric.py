@@ -96,6 +96,7 @@ class ParametricHand(HandModel):
         self.flat_hand_mean = bool(flat_hand_mean)
         self._data: dict[str, HandModelData] = {"right": right, "left": left}
         self._parents: dict[str, tuple[int, ...]] = {}
+        self._has_posedirs: dict[str, bool] = {}
         if not dtype.is_floating_point:
             raise ValueError(f"dtype must be a floating type, got {dtype}")
         for side, data in self._data.items():
@@ -110,6 +111,7 @@ class ParametricHand(HandModel):
                 lim = torch.as_tensor(np.asarray(limits, dtype=np.float64).reshape(45, 2))
                 self.register_buffer(f"{side}_joint_limits", lim.to(dtype), False)
             self._parents[side] = tuple(int(p) for p in data.parents)
+            self._has_posedirs[side] = bool(np.any(data.posedirs))
         self.register_buffer("_keypoint_index", _keypoint_index(), False)
 
     # ----------------------------------------------------------------------------- accessors
@@ -270,8 +272,12 @@ class ParametricHand(HandModel):
         betas: torch.Tensor | None = None,
         scale: torch.Tensor | float | None = None,
         side: Side = "right",
+        keypoints_only: bool = False,
     ) -> HandOutput:
         """Pose the hand; see :meth:`HandModel.forward` for shapes. Inputs are cast to ``dtype``.
+
+        ``keypoints_only=True`` skins only the 5 fingertip vertices (much faster when only the
+        21 keypoints are needed): ``vertices`` is then the (B, 5, 3) tips.
 
         Order of operations: LBS about the rest wrist, then uniform ``scale`` about the posed
         wrist joint, then ``transl``.
@@ -285,6 +291,7 @@ class ParametricHand(HandModel):
                 f"hand_pose has batch size {full.shape[0]} but global_orient has {batch}"
             )
         pose = torch.cat([go, full], dim=1).reshape(batch, NUM_SKELETON_JOINTS, 3)
+        tip_ids = self._buf(side, "tip_vertex_ids")
         res = skin(
             pose,
             self._betas(betas, batch),
@@ -294,9 +301,11 @@ class ParametricHand(HandModel):
             self._buf(side, "j_regressor"),
             self._buf(side, "skin_weights"),
             self._parents[side],
+            vertex_ids=tip_ids if keypoints_only else None,
+            has_posedirs=self._has_posedirs[side],
         )
         verts, skel = res.vertices, res.joints
-        tips = verts[:, self._buf(side, "tip_vertex_ids")]
+        tips = verts if keypoints_only else verts[:, tip_ids]
         keypoints = torch.cat([skel, tips], dim=1)[:, self._keypoint_index]
         if scale is not None:
             s = self._scale(scale, batch)

@@ -178,7 +178,8 @@ def _role_of(seq: HOISequence) -> str:
     role = seq.metadata.get("role")
     if role in ROLES:
         return str(role)
-    if seq.metadata.get("generated") is True:
+    # Samples written by hoisynth's generation pipeline record their sampler settings.
+    if seq.metadata.get("generated") is True or "sampler" in seq.metadata:
         return "generated"
     return "sequence"
 
@@ -342,7 +343,8 @@ def build_payload(
             sequences need a ``MANOModel``).
         labels: one display label per sequence; default from the role and file name.
         roles: one of :data:`ROLES` per sequence; default ``metadata["role"]`` when it is one,
-            ``"generated"`` when ``metadata["generated"]`` is True, else ``"sequence"``.
+            ``"generated"`` when ``metadata["generated"]`` is True or ``metadata`` records a
+            ``"sampler"`` (generation output), else ``"sequence"``.
         title: page title.
         layout: ``"side"`` (one viewport per sequence) or ``"overlay"`` (all in one).
         contact_threshold: contact distance in metres (default 5 mm).

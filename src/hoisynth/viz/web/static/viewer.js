@@ -497,7 +497,7 @@
       c.target = this.sceneCenter.slice();
       c.az = (32 * Math.PI) / 180;
       c.el = (26 * Math.PI) / 180;
-      c.dist = (this.sceneRadius / Math.sin(FOV_Y / 2)) * 1.08;
+      c.dist = this.sceneRadius / Math.sin(FOV_Y / 2);
       this.dirty = true;
     }
     frameOf(seq, g) {
