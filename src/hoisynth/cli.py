@@ -341,6 +341,35 @@ def eval_cmd(
     typer.echo(report.to_markdown())
 
 
+@app.command()
+@user_errors
+def benchmark(
+    data: Annotated[Path, typer.Option(help="Dataset folder (synthetic or prepared GRAB).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Report path (.md and .json written).")],
+    checkpoint: Annotated[str, typer.Option(help="'default' or a model folder.")] = "default",
+    split: Annotated[str, typer.Option(help="Dataset split to evaluate on.")] = "test",
+    per_hand: Annotated[int, typer.Option(help="Prompts per named hand (right, left, both).")] = 10,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    steps: Annotated[int | None, typer.Option(help="Sampling steps per stage.")] = None,
+) -> None:
+    """Text following on unseen objects: hand accuracy, held-while-moved, penetration."""
+    import json
+
+    from hoisynth._io import atomic_write_text
+    from hoisynth.eval.text_following import evaluate_text_following
+    from hoisynth.pipeline import GenerationConfig, HOIPipeline
+
+    pipe = HOIPipeline.from_pretrained(checkpoint)
+    result = evaluate_text_following(
+        pipe, data, split, per_hand, seed, GenerationConfig(steps=steps)
+    )
+    table = result.to_markdown()
+    command = f"hoisynth benchmark --data {data} --checkpoint {checkpoint} --split {split} --per-hand {per_hand} --seed {seed}"
+    atomic_write_text(out.with_suffix(".md"), f"{table}\n\nCommand: `{command}`\n")
+    atomic_write_text(out.with_suffix(".json"), json.dumps(result.__dict__, indent=1))
+    typer.echo(table)
+
+
 @seq_app.command("info")
 @user_errors
 def seq_info(path: Annotated[Path, typer.Argument(help="HOISequence .npz file.")]) -> None:

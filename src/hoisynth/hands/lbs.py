@@ -220,9 +220,7 @@ def skin(
             skin_weights[vertex_ids],
         )
     offsets = (
-        None
-        if not has_posedirs
-        else torch.einsum("vcp,bp->bvc", posedirs, pose_feature(rot_mats))
+        None if not has_posedirs else torch.einsum("vcp,bp->bvc", posedirs, pose_feature(rot_mats))
     )
     joints, rel = forward_kinematics(rot_mats, rest, parents)
     verts = linear_blend_skinning(v_shaped, offsets, rel, skin_weights)

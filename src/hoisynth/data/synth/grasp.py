@@ -313,7 +313,6 @@ class GraspSynthesizer:
             f: torch.tensor([3 * (j - 1) + c for j in FINGER_JOINTS[f] for c in range(3)])
             for f in FINGERS
         }
-        j0 = self.hand.rest_joints(side)[0].detach().to(dtype)
         limits = None
         if self.hand.has_joint_limits(side):
             lim = torch.as_tensor(self.hand.model_data(side).joint_limits, dtype=dtype)
