@@ -40,12 +40,18 @@ class DiffusionConfig:
         schedule: ``"cosine"`` (DiffH2O) or ``"linear"``.
         variance: reverse-process variance: ``"fixed_small"`` = ``beta_tilde_t`` (DiffH2O) or
             ``"fixed_large"`` = ``beta_t`` (Ho et al. 2020).
+        clip_x0: while sampling, clamp the clean estimate to ``[-clip_x0, clip_x0]`` (None: no
+            clamp). With the cosine schedule the first reverse steps divide the noise estimate by
+            ``sqrt(alpha_bar) ~ 0.03``, so an epsilon model's small errors become huge ``x0``
+            estimates; on normalised features a clamp of a few standard deviations removes that
+            (Ho et al. clip images to [-1, 1] for the same reason).
     """
 
     num_train_steps: int = 400
     prediction: Literal["epsilon", "x0"] = "epsilon"
     schedule: Literal["cosine", "linear"] = "cosine"
     variance: Literal["fixed_small", "fixed_large"] = "fixed_small"
+    clip_x0: float | None = None
 
     def __post_init__(self) -> None:
         if self.prediction not in PREDICTIONS:

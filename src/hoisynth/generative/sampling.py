@@ -294,6 +294,9 @@ def _sample_diffusion(
             st.net_time,
             lambda out, xi, t_int=st.t_int: process.split_prediction(out, xi, t_int),
         )
+        clip = process.config.clip_x0
+        if clip is not None:
+            x0_hat = x0_hat.clamp(-clip, clip)
         post_info = dict(info, eps=eps_hat, guidance_weight=st.beta)
         upd = _call(
             callback, StepState(phase="post", x=x_in, x_clean=x0_hat, info=post_info, **common)

@@ -428,6 +428,7 @@ _DIFF_EPS = {
     "prediction": "epsilon",
     "schedule": "cosine",
     "variance": "fixed_small",
+    "clip_x0": 5.0,  # normalised features: see DiffusionConfig.clip_x0
 }
 _DIFF_X0 = dict(_DIFF_EPS, prediction="x0")
 _FLOW_X = {"prediction": "x", "time_sampling": "logit_normal"}

@@ -88,15 +88,6 @@ class SequenceSpec:
 
 
 # ---------------------------------------------------------------------------- hands at rest
-def _palm_rotation(synth: GraspSynthesizer, side: str, finger, normal, thumb) -> np.ndarray:  # noqa: ANN001
-    _, n0, f0, t0 = synth.palm_frame(side)
-    src = np.stack([f0, n0, t0], axis=1)
-    dst = np.stack([finger, normal, thumb], axis=1)
-    rot = dst @ np.linalg.inv(src)
-    u, _, vt = np.linalg.svd(rot)
-    return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
-
-
 class HandKinematics:
     """Conversions between wrist world poses and hand-model parameters for one hand model."""
 
@@ -111,7 +102,7 @@ class HandKinematics:
         for side in SIDES:
             finger, normal = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, -1.0])
             thumb = np.array([-1.0, 0.0, 0.0]) if side == "right" else np.array([1.0, 0.0, 0.0])
-            rot = _palm_rotation(synth, side, finger, normal, thumb)
+            rot = synth.palm_rotation(side, finger, normal, thumb)
             # Lift the wrist so the relaxed hand's lowest point is 5 mm above the table.
             verts = self.vertices(side, rot, np.zeros(3), self.relaxed[side])
             x, y = REST_WRIST_XY[side]

@@ -201,6 +201,17 @@ class GraspSynthesizer:
         centre = 0.5 * (wrist + middle) * 0.8 + 0.01 * normal
         return centre, normal, finger, thumb
 
+    def palm_rotation(
+        self, side: str, finger: np.ndarray, normal: np.ndarray, thumb: np.ndarray
+    ) -> np.ndarray:
+        """Wrist rotation (3, 3) that turns the rest palm frame onto (finger, normal, thumb)."""
+        _, n0, f0, t0 = self.palm_frame(side)
+        src = np.stack([f0, n0, t0], axis=1)
+        dst = np.stack([finger, normal, thumb], axis=1)
+        rot = dst @ np.linalg.inv(src)
+        u, _, vt = np.linalg.svd(rot)  # nearest proper rotation
+        return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+
     # -------------------------------------------------------------- initial pose
     def _grasp_centre(self, gtype: GraspType, side: str) -> np.ndarray:
         """Hand-frame point (rest wrist frame) that should sit on the grasped region."""
@@ -253,13 +264,7 @@ class GraspSynthesizer:
             if best is None or score > best[0]:
                 best = (score, finger, thumb)
         _, finger, thumb = best
-        # Rotation mapping the hand's rest palm frame onto the desired one.
-        _, n0, f0_rest, t0 = self.palm_frame(side)
-        src = np.stack([f0_rest, n0, t0], axis=1)
-        dst = np.stack([finger, normal, thumb], axis=1)
-        rot = dst @ np.linalg.inv(src)
-        u, _, vt = np.linalg.svd(rot)
-        rot = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+        rot = self.palm_rotation(side, finger, normal, thumb)
         centre_local = self._grasp_centre(gtype, side)
         j0 = self.hand.rest_joints(side)[0].detach().double().numpy()
         # forward(): world = R (x - j0) + j0 + transl
