@@ -300,17 +300,23 @@ class HOIPipeline:
         return self._text_encoder
 
     # ------------------------------------------------------------------ conditions
-    def condition(self, text: str, mesh: ObjectMesh, num: int, frames: int):  # noqa: ANN201
+    def condition(self, text: str, mesh: ObjectMesh, num: int, frames: int, stage: StageModel):  # noqa: ANN201
         from hoisynth.models.conditioning import Condition
 
         emb = self.text_encoder.encode([text])
         code = torch.as_tensor(self.bps.encode(mesh), dtype=torch.float32)[None]
         mask = torch.ones(num, frames, dtype=torch.bool)
+        extra = None
+        if stage.config.data.extra_dim:  # trained with the prompt code (data.options.text_codes)
+            from hoisynth.text.prompt_code import prompt_code
+
+            extra = torch.as_tensor(prompt_code(text))[None].expand(num, -1)
         return Condition(
             text_tokens=emb.tokens.expand(num, -1, -1),
             text_mask=emb.mask.expand(num, -1),
             text_pooled=emb.pooled.expand(num, -1),
             object_code=code.expand(num, -1),
+            extra=extra,
             frame_mask=mask,
         )
 
@@ -373,7 +379,7 @@ class HOIPipeline:
                 f"num_frames ({n}) <= {f_len}"
             )
         # ---- stage 1: grasping (hands only, window of g_len with n_g real frames)
-        cond_g = self.condition(text, mesh, num_samples, g_len)
+        cond_g = self.condition(text, mesh, num_samples, g_len, self.grasp)
         cond_g.frame_mask[:, n_g:] = False
         callback = None
         if grasp_reference is not None:
@@ -432,7 +438,7 @@ class HOIPipeline:
             )
         else:
             raise PipelineError(f"unknown join {cfg.join!r}; use auto, impute or inpaint")
-        cond_f = self.condition(text, mesh, num_samples, f_len)
+        cond_f = self.condition(text, mesh, num_samples, f_len, self.full)
         cond_f.frame_mask[:, n:] = False
         with torch.no_grad():
             xf = gs.sample(

@@ -249,8 +249,10 @@ class HOIStageDataset(Dataset):
         split: str = "train",
         text_encoder_name: str = "minilm",
         seed: int = 0,
+        text_codes: bool = False,
     ) -> None:
         directory = Path(directory)
+        self.text_codes = text_codes
         self.stage = stage
         self.feature_config = stage.feature_config()
         feat_path = directory / "features" / f"{stage.variant}.npz"
@@ -367,6 +369,10 @@ class HOIStageDataset(Dataset):
             text = texts[level][int(rng.integers(len(texts[level])))]
             tokens, tmask, pooled = self.text_table.get(text)
             out.update(text_tokens=tokens, text_mask=tmask, text_pooled=pooled)
+            if self.text_codes:
+                from hoisynth.text.prompt_code import prompt_code
+
+                out["extra"] = torch.as_tensor(prompt_code(text))
         return out
 
 

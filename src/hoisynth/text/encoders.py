@@ -326,7 +326,10 @@ def get_text_encoder(
     """
     key = name.lower()
     if key == "minilm":
-        return MiniLMEncoder(local_dir, device=device)
+        # Same weights and outputs as MiniLMEncoder, without importing transformers (fast start).
+        from hoisynth.text.minilm_native import NativeMiniLMEncoder
+
+        return NativeMiniLMEncoder(local_dir, device=device)
     if key == "clip":
         return CLIPTextEncoder(local_dir, device=device)
     if key == "t5":

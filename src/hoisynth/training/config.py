@@ -589,7 +589,13 @@ PRESETS["default-grasp"] = _preset(
     "transformer-tiny",
     "flow",
     _FLOW_X,
-    {"stage": "grasp", "num_frames": 50, "distance_mode": "scalar", "feature_dim": 108},
+    {
+        "stage": "grasp",
+        "num_frames": 50,
+        "distance_mode": "scalar",
+        "feature_dim": 108,
+        "options": {"text_codes": True},
+    },
     backbone_overrides=dict(_DEFAULT_BACKBONE),
     **_DEFAULT_OPT,
 )
@@ -598,7 +604,13 @@ PRESETS["default-full"] = _preset(
     "transformer-tiny",
     "flow",
     _FLOW_X,
-    {"stage": "full", "num_frames": 200, "distance_mode": "scalar", "feature_dim": 117},
+    {
+        "stage": "full",
+        "num_frames": 200,
+        "distance_mode": "scalar",
+        "feature_dim": 117,
+        "options": {"text_codes": True},
+    },
     backbone_overrides=dict(_DEFAULT_BACKBONE),
     **_DEFAULT_OPT,
 )
