@@ -114,6 +114,7 @@ def test_checkpoint_layout_and_contents(trained):
             "prediction": "x0",
             "schedule": "cosine",
             "variance": "fixed_small",
+            "clip_x0": None,
         },
     }
     assert meta["data_info"]["source"] == "toy" and meta["train_config"]["data"]["text_dim"] == 6
