@@ -398,5 +398,9 @@ def dataset_from_config(data_config) -> HOIStageDataset:  # noqa: ANN001 - train
             workers=int(data_config.options.get("feature_workers", 2)),
         )
     return HOIStageDataset(
-        directory, stage, split=data_config.split, text_encoder_name=data_config.text_encoder
+        directory,
+        stage,
+        split=data_config.split,
+        text_encoder_name=data_config.text_encoder,
+        text_codes=bool(data_config.options.get("text_codes", False)),
     )
