@@ -141,6 +141,7 @@ def bench_generate(
     ] = "mug_medium",
     checkpoint: Annotated[str, typer.Option(help="Model folder or 'default'.")] = "default",
     repeats: Annotated[int, typer.Option(help="Timed generations after the first.")] = 3,
+    steps: Annotated[int | None, typer.Option(help="Sampling steps per stage.")] = None,
 ) -> None:
     """End-to-end time of one sequence: model and text-encoder load, then generation."""
     import time
@@ -152,12 +153,15 @@ def bench_generate(
     t1 = time.perf_counter()
     pipe.text_encoder  # noqa: B018 - load it now, to time it
     t2 = time.perf_counter()
-    pipe.generate(text, object_, 1, 0)
+    from hoisynth.pipeline import GenerationConfig
+
+    config = GenerationConfig(steps=steps)
+    pipe.generate(text, object_, 1, 0, config)
     t3 = time.perf_counter()
     times = []
     for k in range(repeats):
         s = time.perf_counter()
-        pipe.generate(text, object_, 1, k + 1)
+        pipe.generate(text, object_, 1, k + 1, config)
         times.append(time.perf_counter() - s)
     typer.echo(f"model load {t1 - t0:.3f} s, text encoder load {t2 - t1:.3f} s, "
                f"first sequence {t3 - t2:.3f} s; end to end (load + first) {t3 - t0:.3f} s")  # fmt: skip

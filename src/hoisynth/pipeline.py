@@ -181,6 +181,15 @@ class StageModel:
     def kind(self) -> str:
         return "flow" if type(self.process).__name__ == "FlowMatching" else "diffusion"
 
+    def steps_for(self, steps: int | None) -> int | None:
+        """Sampling steps: the caller's, else 20 Euler steps for flow (as good as 50 for the
+        default model on the text-following benchmark, 2.5x faster), else the sampler's default."""
+        if steps is not None:
+            if steps < 1:
+                raise PipelineError(f"steps must be >= 1, got {steps}")
+            return steps
+        return 20 if self.kind == "flow" else None
+
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.mean) / self.std
 
@@ -408,7 +417,7 @@ class HOIPipeline:
                 (num_samples, g_len, self.grasp.mean.numel()),
                 cond_g,
                 sampler=self.grasp.sampler_for(cfg.sampler),
-                steps=cfg.steps,
+                steps=self.grasp.steps_for(cfg.steps),
                 guidance_scale=cfg.guidance_scale,
                 generator=gen,
                 callback=callback,
@@ -447,7 +456,7 @@ class HOIPipeline:
                 (num_samples, f_len, self.codec.dim),
                 cond_f,
                 sampler=self.full.sampler_for(cfg.sampler),
-                steps=cfg.steps,
+                steps=self.full.steps_for(cfg.steps),
                 guidance_scale=cfg.guidance_scale,
                 generator=gen,
                 callback=callback2,
