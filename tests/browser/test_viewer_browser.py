@@ -46,10 +46,8 @@ def _need_browser() -> None:
             import playwright.sync_api  # noqa: F401
         except ImportError:
             problem = "the playwright package is not installed (pip install playwright)"
-    if problem is not None:
-        if os.environ.get("CI"):
-            pytest.fail(problem)
-        pytest.skip(problem)
+    if problem is not None:  # a missing browser is a failure, never a skip
+        pytest.fail(problem)
 
 
 @pytest.fixture(scope="module")
