@@ -146,3 +146,34 @@ def test_cli_generate_writes_samples_and_leaves_no_partial_output(tiny_model, tm
         app, ["generate", "", "--out", str(tmp_path / "e"), "--checkpoint", str(tiny_model)]
     )
     assert r.exit_code == 2 and "empty" in r.output
+
+
+def test_grasp_reference_from_the_synthesiser_guides_generation(pipe, tiny_model, tmp_path) -> None:
+    from hoisynth.geometry.mesh import ObjectMesh
+
+    ref = GraspReference.synthesize("glass_medium", ("left",), steps=60)
+    ref.validate()
+    assert set(ref.hands) == {"left"}
+    # The grasp sits on the object (resting at the origin): the posed hand touches its surface.
+    out = pipe.hand_model(
+        torch.as_tensor(ref.hands["left"]["global_orient"][None], dtype=torch.float32),
+        pipe.hand_model.encode_hand_pose(
+            torch.as_tensor(ref.hands["left"]["hand_pose"][None], dtype=torch.float32), "left"
+        ),
+        torch.as_tensor(ref.hands["left"]["transl"][None], dtype=torch.float32),
+        side="left",
+    )
+    from hoisynth.data.objects import builtin_object
+    from hoisynth.pipeline import rest_on_table
+
+    mesh = rest_on_table(ObjectMesh.from_trimesh(builtin_object("glass_medium").mesh))
+    sd = mesh.signed_distance(out.vertices[0].detach().double().numpy())
+    assert sd.min() > -0.004 and (abs(sd) < 0.005).sum() >= 10
+    from hoisynth.cli import app
+
+    r = CliRunner().invoke(app, ["generate", "The person lifts the glass with their left hand.",
+                                 "--object", "glass_medium", "--grasp-ref", "synth", "--steps", "3",
+                                 "--frames", "60", "--checkpoint", str(tiny_model), "--out",
+                                 str(tmp_path / "g"), "--no-html"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "g" / "summary.json").read_text())["prompts"][0]["samples"]

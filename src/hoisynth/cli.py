@@ -463,7 +463,11 @@ def generate(
     steps: Annotated[int | None, typer.Option(help="Sampling steps per stage.")] = None,
     guidance_scale: Annotated[float, typer.Option(help="Classifier-free guidance scale.")] = 2.5,
     grasp_ref: Annotated[
-        Path | None, typer.Option(help="Reference grasp (.npz/.json) for grasp guidance.")
+        str | None,
+        typer.Option(
+            help="Reference grasp for grasp guidance: a .npz/.json file, or 'synth' to run the "
+            "built-in grasp synthesiser on the object (hands named in the text)."
+        ),
     ] = None,
     grasp_guidance_scale: Annotated[float, typer.Option(help="Grasp-guidance strength.")] = 2.0,
     join: Annotated[
@@ -491,7 +495,15 @@ def generate(
             'give a prompt, e.g. hoisynth generate "The person lifts the mug." --out DIR'
         )
     jobs = _read_prompts(prompts) if prompts else [(text, None)]
-    reference = GraspReference.load(grasp_ref) if grasp_ref else None
+    reference = None
+    if grasp_ref == "synth":
+        from hoisynth.data.texts import parse_hands_from_text
+
+        named = parse_hands_from_text(jobs[0][0]) or "right"
+        sides = ("right", "left") if named == "both" else (named,)
+        reference = GraspReference.synthesize(jobs[0][1] or object_, sides)
+    elif grasp_ref:
+        reference = GraspReference.load(grasp_ref)
     t0 = time.perf_counter()
     pipe = HOIPipeline.from_pretrained(checkpoint)
     load_s = time.perf_counter() - t0

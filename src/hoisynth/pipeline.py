@@ -128,6 +128,53 @@ class GraspReference:
                         f"{None if value is None else value.shape}"
                     )
 
+    @classmethod
+    def synthesize(
+        cls,
+        object_mesh: ObjectMesh | str | Path,
+        sides: tuple[str, ...] = ("right",),
+        hand_model=None,  # noqa: ANN001
+        steps: int = 120,
+        seed: int = 0,
+    ) -> GraspReference:
+        """Grasps of ``object_mesh`` (resting on the table) by the built-in grasp synthesiser.
+
+        An arbitrary mesh has no grasp hints, so the hand wraps the side of its bounding
+        cylinder when that is thin enough for a hand (radius <= 4.5 cm), else approaches the top.
+        """
+        from hoisynth.data.objects import GraspRegion
+        from hoisynth.data.synth.generate import CANONICAL_HAND_FROM
+        from hoisynth.data.synth.grasp import GraspSynthesizer, choose_grasp_type
+        from hoisynth.geometry.sdf_grid import SDFGrid
+        from hoisynth.hands.openhand import OpenHand, openhand_pose
+
+        mesh = rest_on_table(_object_mesh(object_mesh))
+        hand = hand_model or OpenHand(flat_hand_mean=True)
+        synth = GraspSynthesizer(hand, openhand_pose, steps=steps, candidates=3)
+        sdf = SDFGrid.from_mesh(mesh, resolution=48, padding=0.12)
+        ext = mesh.extents
+        radius = 0.5 * float(min(ext[0], ext[1]))
+        height = float(ext[2])
+        if radius <= 0.045:
+            region = GraspRegion(
+                "side", np.array([0, 0, 0.5 * height]), np.array([0, 0, 1.0]), radius, 0.5 * height
+            )
+        else:
+            region = GraspRegion("top", np.array([0, 0, height]), np.array([0, 0, 1.0]), radius)
+        rng = np.random.default_rng(seed)
+        hands = {}
+        for side in sides:
+            gtype = choose_grasp_type(region.kind, region.radius, rng)
+            g = synth.synthesize(
+                mesh, sdf, region, side, CANONICAL_HAND_FROM[side], gtype, seed=seed
+            )
+            hands[side] = {
+                "global_orient": g.global_orient,
+                "transl": g.transl,
+                "hand_pose": g.hand_pose,
+            }
+        return cls(hands)
+
     def save(self, path: str | Path) -> None:
         from hoisynth._io import atomic_save_npz
 
