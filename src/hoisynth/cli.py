@@ -424,7 +424,10 @@ def train(
     if data is not None:
         overrides.append(f"data.path={data}")
     result = train_command(config, preset, resume, out, overrides)
-    typer.echo(f"finished: {result}")
+    last = f", last loss {result.losses[-1]:.4f}" if result.losses else ""
+    typer.echo(
+        f"trained to step {result.step}{last}; checkpoint {result.checkpoint} in {result.out_dir}"
+    )
 
 
 # ---------------------------------------------------------------- generation
