@@ -23,43 +23,23 @@ from hoisynth.training import (
     train,
 )
 from hoisynth.training import checkpoint as ckpt_mod
-from hoisynth.training.config import _merge
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+from training_helpers import one_torch_thread, toy_config  # noqa: F401
 
 
 def tiny_config(**overrides) -> TrainConfig:
-    base = {
-        "name": "tiny",
-        "backbone": "transformer-tiny",
-        "backbone_overrides": {"dim": 32, "ff_dim": 64, "num_layers": 1, "num_heads": 2},
-        "process": "diffusion",
-        "process_settings": {"num_train_steps": 50, "prediction": "x0"},
-        "data": {
-            "source": "toy",
-            "num_frames": 8,
-            "options": {"num_items": 24, "feature_dim": 4, "text_dim": 6, "object_dim": 3},
+    return toy_config(
+        {
+            "data": {
+                "options": {"num_items": 24, "feature_dim": 4, "text_dim": 6, "object_dim": 3}
+            },
+            "max_steps": 10,
+            "log_every": 2,
+            "ckpt_every": 5,
+            "keep_last": 3,
+            "seed": 1,
         },
-        "batch_size": 8,
-        "max_steps": 10,
-        "lr": 3e-3,
-        "warmup_steps": 2,
-        "ema_decay": 0.9,
-        "log_every": 2,
-        "ckpt_every": 5,
-        "keep_last": 3,
-        "progress": False,
-        "tensorboard": False,
-        "device": "cpu",
-        "seed": 1,
-    }
-    return TrainConfig.from_dict(_merge(base, overrides))
+        overrides,
+    )
 
 
 @pytest.fixture(scope="module")

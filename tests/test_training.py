@@ -27,44 +27,12 @@ from hoisynth.training import (
     read_metrics,
     train,
 )
-from hoisynth.training.config import _merge
 from hoisynth.training.trainer import resolve_precision
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Tiny models: one thread avoids thread-sync stalls when other jobs share the 2 cores.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+from training_helpers import one_torch_thread, toy_config  # noqa: F401
 
 
 def tiny_config(**overrides) -> TrainConfig:
-    base = {
-        "name": "tiny",
-        "backbone": "transformer-tiny",
-        "backbone_overrides": {"dim": 32, "ff_dim": 64, "num_layers": 1, "num_heads": 2},
-        "process": "diffusion",
-        "process_settings": {"num_train_steps": 50, "prediction": "x0"},
-        "data": {
-            "source": "toy",
-            "num_frames": 8,
-            "options": {"num_items": 32, "feature_dim": 4, "text_dim": 6, "object_dim": 3},
-        },
-        "batch_size": 8,
-        "max_steps": 20,
-        "lr": 3e-3,
-        "warmup_steps": 2,
-        "ema_decay": 0.9,
-        "log_every": 5,
-        "ckpt_every": 10,
-        "progress": False,
-        "tensorboard": False,
-        "device": "cpu",
-        "seed": 3,
-    }
-    return TrainConfig.from_dict(_merge(base, overrides))
+    return toy_config({"max_steps": 20, "log_every": 5, "ckpt_every": 10, "seed": 3}, overrides)
 
 
 # ------------------------------------------------------------------ schedule / EMA / clipping
