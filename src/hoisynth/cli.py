@@ -412,10 +412,10 @@ def train(
     if list_presets:
         typer.echo("\n".join(presets()))
         return
-    from hoisynth.training.config import TWO_STAGE_PRESETS
+    from hoisynth.training.config import SINGLE_STAGE_PRESETS, TWO_STAGE_PRESETS
 
     overrides = list(ctx.args)
-    if preset in TWO_STAGE_PRESETS:
+    if preset in TWO_STAGE_PRESETS or preset in SINGLE_STAGE_PRESETS:
         from hoisynth.training.two_stage import train_two_stage
 
         folder = train_two_stage(preset, data, out or Path("runs") / preset, overrides, resume)

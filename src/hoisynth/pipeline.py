@@ -115,6 +115,43 @@ class GraspReference:
         ref.validate(str(path))
         return ref
 
+    @classmethod
+    def from_sequence(
+        cls, seq: HOISequence, frame: int | None = None, sides: tuple[str, ...] | None = None
+    ) -> GraspReference:
+        """The grasp of a (dataset) sequence at ``frame`` (default: its ``grasp_frame`` label),
+        in the frame of the object's resting pose: DiffH2O's "dataset keyframe" reference.
+
+        ``sides`` defaults to the sequence's ``active_hands`` label (both hands when absent).
+        The object must rest upright before the grasp (identity rotation on frame 0), as in
+        the synthetic set and GRAB after canonicalisation.
+        """
+        from scipy.spatial.transform import Rotation
+
+        g = int(seq.labels.get("grasp_frame", 0) if frame is None else frame)
+        if not 0 <= g < seq.num_frames:
+            raise PipelineError(
+                f"grasp frame {g} is outside the sequence's {seq.num_frames} frames"
+            )
+        if Rotation.from_rotvec(seq.object_orient[0]).magnitude() > 1e-3:
+            raise PipelineError(
+                "the sequence's object is not upright on frame 0; canonicalise it first"
+            )
+        if sides is None:
+            named = str(seq.labels.get("active_hands", "both"))
+            sides = ("right", "left") if named not in ("right", "left") else (named,)
+        hands = {}
+        for side in sides:
+            track = seq.hands[side]
+            hands[side] = {
+                "global_orient": np.asarray(track.global_orient[g], np.float64),
+                "transl": np.asarray(track.transl[g] - seq.object_transl[0], np.float64),
+                "hand_pose": np.asarray(track.hand_pose[g], np.float64),
+            }
+        ref = cls(hands)
+        ref.validate("sequence grasp")
+        return ref
+
     def validate(self, where: str = "grasp reference") -> None:
         if not self.hands or set(self.hands) - {"right", "left"}:
             raise PipelineError(f"{where} must give a 'right' and/or 'left' hand")
@@ -302,7 +339,7 @@ class HOIPipeline:
     object_position = np.array([0.0, 0.04, 0.0])
 
     def __init__(
-        self, grasp: StageModel, full: StageModel, bps, hand_model=None, text_encoder=None
+        self, grasp: StageModel | None, full: StageModel, bps, hand_model=None, text_encoder=None
     ) -> None:  # noqa: ANN001
         from hoisynth.hands.openhand import OpenHand
 
@@ -316,7 +353,9 @@ class HOIPipeline:
             self.hand_model,
             FeatureConfig(data.distance_mode, data.num_pca_comps, include_object=True),  # type: ignore[arg-type]
         )
-        if grasp.config.data.feature_dim != self.codec.dim - self.codec.config.object_dim:
+        if grasp is not None and grasp.config.data.feature_dim != (
+            self.codec.dim - self.codec.config.object_dim
+        ):
             raise PipelineError(
                 "the grasp and interaction checkpoints use different feature variants"
             )
@@ -326,7 +365,9 @@ class HOIPipeline:
     @classmethod
     def from_pretrained(cls, name_or_path: str | Path = "default", hand_model=None) -> HOIPipeline:  # noqa: ANN001
         """Load ``"default"`` (the model shipped in the package) or a folder with ``grasp/``,
-        ``full/`` (checkpoints of ``hoisynth train``) and ``bps.npz``."""
+        ``full/`` (checkpoints of ``hoisynth train``) and ``bps.npz``. A folder without
+        ``grasp/`` whose ``model.json`` says ``"single_stage": true`` is a single-stage model
+        (the whole sequence in one pass, the MDM-like baseline)."""
         from hoisynth.geometry.bps import BPSBasis
 
         root = DEFAULT_MODEL_DIR if str(name_or_path) == "default" else Path(name_or_path)
@@ -334,14 +375,20 @@ class HOIPipeline:
             raise PipelineError(
                 f"model folder {root} not found; pass 'default' or a folder with grasp/, full/ and bps.npz"
             )
-        for part in ("grasp", "full", "bps.npz"):
+        single = False
+        if (root / "model.json").is_file():
+            try:
+                single = bool(json.loads((root / "model.json").read_text()).get("single_stage"))
+            except (json.JSONDecodeError, AttributeError) as exc:
+                raise PipelineError(f"{root / 'model.json'} is not valid JSON: {exc}") from exc
+        for part in ("full", "bps.npz") if single else ("grasp", "full", "bps.npz"):
             if not (root / part).exists():
                 raise PipelineError(
                     f"model folder {root} has no {part}; it must hold grasp/, full/ and bps.npz "
                     "(see `hoisynth train --help`)"
                 )
         try:
-            grasp = StageModel.load(root / "grasp")
+            grasp = None if single else StageModel.load(root / "grasp")
             full = StageModel.load(root / "full")
         except HoisynthError as exc:
             raise PipelineError(f"cannot load the model in {root}: {exc}") from exc
@@ -425,8 +472,8 @@ class HOIPipeline:
             raise PipelineError(f"num_samples must be between 1 and 256, got {num_samples}")
         mesh = rest_on_table(_object_mesh(object_mesh))
         gen = torch.Generator().manual_seed(int(seed))
-        g_len = self.grasp.config.data.num_frames
         f_len = self.full.config.data.num_frames
+        g_len = f_len if self.grasp is None else self.grasp.config.data.num_frames
         n_g = int(cfg.grasp_frames or self.full.info.get("median_grasp_frames", 35))
         n = int(cfg.num_frames or self.full.info.get("median_frames", 150))
         if not 2 <= n_g <= g_len or not n_g < n <= f_len:
@@ -434,6 +481,18 @@ class HOIPipeline:
                 f"frames must satisfy 2 <= grasp_frames ({n_g}) <= {g_len} and grasp_frames < "
                 f"num_frames ({n}) <= {f_len}"
             )
+        if self.grasp is None:  # single-stage model: the whole sequence in one pass
+            if grasp_reference is not None:
+                raise PipelineError(
+                    "grasp guidance needs a two-stage model; this one is single-stage"
+                )
+            cond_f = self.condition(text, mesh, num_samples, f_len, self.full)
+            cond_f.frame_mask[:, n:] = False
+            full_raw = self._sample_stage(self.full, cond_f, f_len, cfg, gen, None)[:, :n]
+            n_g = detect_grasp_frames(full_raw, self.codec.config, n_g)
+            hands = torch.as_tensor(np.arange(self.codec.config.object_dim, self.codec.dim))
+            grasp_raw = full_raw[:, :n_g, hands]
+            return StageOutputs(grasp_raw.double(), full_raw.double(), mesh, n_g, "none")
         # ---- stage 1: grasping (hands only, window of g_len with n_g real frames)
         cond_g = self.condition(text, mesh, num_samples, g_len, self.grasp)
         cond_g.frame_mask[:, n_g:] = False
@@ -457,19 +516,7 @@ class HOIPipeline:
                 through_network=cfg.guidance_through_network,
                 weight="process",
             )
-        with torch.no_grad() if callback is None else torch.enable_grad():
-            xg = gs.sample(
-                self.grasp.process,
-                self.grasp.net,
-                (num_samples, g_len, self.grasp.mean.numel()),
-                cond_g,
-                sampler=self.grasp.sampler_for(cfg.sampler),
-                steps=self.grasp.steps_for(cfg.steps),
-                guidance_scale=cfg.guidance_scale,
-                generator=gen,
-                callback=callback,
-            ).detach()
-        grasp_raw = self.grasp.denormalize(xg)[:, :n_g]  # (B, n_g, hands dims)
+        grasp_raw = self._sample_stage(self.grasp, cond_g, g_len, cfg, gen, callback)[:, :n_g]
         # ---- stage 2: whole sequence with the grasp prefix known
         cols = torch.as_tensor(np.arange(self.codec.config.object_dim, self.codec.dim))
         prefix = torch.zeros(num_samples, f_len, self.codec.dim)
@@ -496,22 +543,37 @@ class HOIPipeline:
             raise PipelineError(f"unknown join {cfg.join!r}; use auto, impute or inpaint")
         cond_f = self.condition(text, mesh, num_samples, f_len, self.full)
         cond_f.frame_mask[:, n:] = False
-        with torch.no_grad():
-            xf = gs.sample(
-                self.full.process,
-                self.full.net,
-                (num_samples, f_len, self.codec.dim),
-                cond_f,
-                sampler=self.full.sampler_for(cfg.sampler),
-                steps=self.full.steps_for(cfg.steps),
-                guidance_scale=cfg.guidance_scale,
-                generator=gen,
-                callback=callback2,
-            )
-        full_raw = self.full.denormalize(xf)[:, :n]
+        full_raw = self._sample_stage(self.full, cond_f, f_len, cfg, gen, callback2)[:, :n]
         if join == "impute":  # the prefix is exactly the grasp stage's output
             full_raw[:, :n_g] = prefix[:, :n_g]
         return StageOutputs(grasp_raw.double(), full_raw.double(), mesh, n_g, join)
+
+    def _sample_stage(
+        self,
+        stage: StageModel,
+        cond,  # noqa: ANN001 - Condition
+        length: int,
+        cfg: GenerationConfig,
+        gen: torch.Generator,
+        callback,  # noqa: ANN001
+    ) -> torch.Tensor:
+        """De-normalised samples (B, length, D) of one stage model."""
+        from hoisynth.generative import sampling as gs
+
+        num = cond.frame_mask.shape[0]
+        with torch.no_grad() if callback is None else torch.enable_grad():
+            x = gs.sample(
+                stage.process,
+                stage.net,
+                (num, length, stage.mean.numel()),
+                cond,
+                sampler=stage.sampler_for(cfg.sampler),
+                steps=stage.steps_for(cfg.steps),
+                guidance_scale=cfg.guidance_scale,
+                generator=gen,
+                callback=callback,
+            ).detach()
+        return stage.denormalize(x)
 
     def generate(
         self,
@@ -577,6 +639,20 @@ class HOIPipeline:
             seq = postprocess(seq, mesh, n_g - 1)
         seq.validate()
         return seq
+
+
+def detect_grasp_frames(features: torch.Tensor, config: FeatureConfig, default: int) -> int:
+    """Frames up to the grasp of single-stage samples (B, T, D): the last frame before the
+    object (in any sample) has moved 1 cm from where it started, at least 2; ``default`` when
+    it never moves."""
+    sl = config.slices()
+    pos = features[..., sl["object.position"]]
+    moved = (pos - pos[:, :1]).norm(dim=-1) > 0.01  # (B, T)
+    any_moved = moved.any(dim=0)
+    if not bool(any_moved.any()):
+        return int(min(default, features.shape[1] - 1))
+    first = int(torch.nonzero(any_moved)[0, 0])
+    return int(min(max(first, 2), features.shape[1] - 1))
 
 
 def postprocess(

@@ -163,6 +163,13 @@ class NullableTokens(nn.Module):
                 "give one bool per token"
             )
         mask = mask.to(torch.bool)
+        # Trailing positions that no row attends to (tokenizer padding: MiniLM pads to 128,
+        # prompts use ~25) change nothing but cost attention time: cut them. Position 0 stays
+        # for the null token of dropped rows.
+        used = torch.nonzero(mask.any(dim=0))
+        keep = max(int(used[-1, 0]) + 1 if used.numel() else 1, 1)
+        if keep < length:
+            tokens, mask = tokens[:, :keep], mask[:, :keep]
         # A row whose mask is all False has no text: treat it as dropped (else attention is NaN).
         drop = drop | ~mask.any(dim=1)
         clean = torch.where(drop[:, None, None], torch.zeros_like(tokens), tokens)

@@ -561,15 +561,21 @@ for _name in list(PRESETS):
     PRESETS[f"{_name}-cpu"] = _cpu_variant(_name, PRESETS[_name])
 
 # The model shipped in the package (trained on the synthetic dataset; see docs/default_model.md):
-# FlowHOI-style x-prediction flow in both stages with a small MDM-style transformer, sized so
-# that it trains in minutes and samples a sequence in well under a second on a laptop CPU.
+# FlowHOI-style x-prediction flow in both stages with a small DiT (AdaLN-Zero + cross-attention
+# to the text tokens), sized so that it trains in minutes and samples a sequence in well under a
+# second on a laptop CPU. A DiT rather than the MDM-style transformer because its AdaLN
+# modulation lets the condition reach every token: the prefix-token transformer of v1 all but
+# ignored the text (loss with shuffled texts within 1% of the true ones, hands chosen at
+# random), the DiT follows the named hands after 500 steps. The prompt code
+# (:mod:`hoisynth.text.prompt_code`) joins the AdaLN vector.
 _DEFAULT_BACKBONE = {
     "dim": 128,
     "ff_dim": 256,
     "num_layers": 4,
     "num_heads": 4,
     "dropout": 0.0,
-    "separate_prefix_tokens": True,
+    "use_pooled_text": True,
+    "object_proj_dim": 64,
 }
 _DEFAULT_OPT = {
     "batch_size": 32,
@@ -586,7 +592,7 @@ _DEFAULT_OPT = {
 }
 PRESETS["default-grasp"] = _preset(
     "default-grasp",
-    "transformer-tiny",
+    "dit-tiny",
     "flow",
     _FLOW_X,
     {
@@ -594,13 +600,14 @@ PRESETS["default-grasp"] = _preset(
         "num_frames": 50,
         "distance_mode": "scalar",
         "feature_dim": 108,
+        "options": {"text_codes": True},
     },
     backbone_overrides=dict(_DEFAULT_BACKBONE),
     **_DEFAULT_OPT,
 )
 PRESETS["default-full"] = _preset(
     "default-full",
-    "transformer-tiny",
+    "dit-tiny",
     "flow",
     _FLOW_X,
     {
@@ -608,10 +615,75 @@ PRESETS["default-full"] = _preset(
         "num_frames": 200,
         "distance_mode": "scalar",
         "feature_dim": 117,
+        "options": {"text_codes": True},
     },
     backbone_overrides=dict(_DEFAULT_BACKBONE),
     **_DEFAULT_OPT,
 )
+
+# ---- the benchmark models (docs/benchmark.md): every row trained with the same small CPU budget
+# (BENCH_STEPS optimiser steps of batch 32 per stage; the single-stage model gets both stages'
+# steps), the same optimiser, data and prompt code, and backbones of similar size (1-2 M params).
+BENCH_STEPS = 1000
+_BENCH_OPT = dict(_DEFAULT_OPT, max_steps=BENCH_STEPS, ckpt_every=250)
+_BENCH_DATA = {"distance_mode": "scalar", "feature_dim": 117, "options": {"text_codes": True}}
+_BENCH_UNET = {"base_channels": 48, "channel_mults": (1, 2, 2), "emb_dim": 128, "norm_groups": 8}
+_BENCH_DIFF = {
+    "num_train_steps": 400,
+    "schedule": "cosine",
+    "variance": "fixed_small",
+    "clip_x0": 5.0,
+}
+PRESETS["bench-diffh2o-grasp"] = _preset(
+    "bench-diffh2o-grasp",
+    "unet1d-tiny",
+    "diffusion",
+    dict(_BENCH_DIFF, prediction="epsilon"),
+    {"stage": "grasp", "num_frames": 50, "distance_mode": "offset", "feature_dim": 192,
+     "options": {"text_codes": True}},
+    backbone_overrides=dict(_BENCH_UNET),
+    **_BENCH_OPT,
+)  # fmt: skip
+PRESETS["bench-diffh2o-interaction"] = _preset(
+    "bench-diffh2o-interaction",
+    "unet1d-tiny",
+    "diffusion",
+    dict(_BENCH_DIFF, prediction="x0"),
+    {"stage": "full", "num_frames": 200, "distance_mode": "offset", "feature_dim": 201,
+     "options": {"text_codes": True}},
+    backbone_overrides=dict(_BENCH_UNET),
+    **_BENCH_OPT,
+)  # fmt: skip
+PRESETS["bench-flowhoi-grasp"] = _preset(
+    "bench-flowhoi-grasp",
+    "dit-tiny",
+    "flow",
+    _FLOW_X,
+    {"stage": "grasp", "num_frames": 50, **_BENCH_DATA, "feature_dim": 108},
+    backbone_overrides=dict(_DEFAULT_BACKBONE),
+    **_BENCH_OPT,
+)
+PRESETS["bench-flowhoi-manipulation"] = _preset(
+    "bench-flowhoi-manipulation",
+    "dit-tiny",
+    "flow",
+    _FLOW_X,
+    {"stage": "full", "num_frames": 200, **_BENCH_DATA},
+    backbone_overrides=dict(_DEFAULT_BACKBONE),
+    alignment=dict(_TINY_ALIGNMENT, enabled=True, weight=0.1),
+    **_BENCH_OPT,
+)
+# MDM-like single stage: x0-diffusion transformer with the condition as one summed token.
+PRESETS["bench-single-stage"] = _preset(
+    "bench-single-stage",
+    "transformer-tiny",
+    "diffusion",
+    dict(_BENCH_DIFF, prediction="x0"),
+    {"stage": "full", "num_frames": 200, **_BENCH_DATA},
+    backbone_overrides={"dim": 192, "ff_dim": 384, "num_layers": 4, "num_heads": 4,
+                        "dropout": 0.0},
+    **dict(_BENCH_OPT, max_steps=2 * BENCH_STEPS),
+)  # fmt: skip
 
 #: Two-stage presets: ``hoisynth train --preset NAME`` trains both stages into OUT/grasp and
 #: OUT/full and writes OUT/bps.npz, a folder that ``HOIPipeline.from_pretrained`` loads.
@@ -621,13 +693,18 @@ TWO_STAGE_PRESETS: dict[str, tuple[str, str]] = {
     "flowhoi": ("flowhoi-grasp", "flowhoi-manipulation"),
     "diffh2o-cpu": ("diffh2o-grasp-cpu", "diffh2o-interaction-cpu"),
     "flowhoi-cpu": ("flowhoi-grasp-cpu", "flowhoi-manipulation-cpu"),
+    "bench-diffh2o": ("bench-diffh2o-grasp", "bench-diffh2o-interaction"),
+    "bench-flowhoi": ("bench-flowhoi-grasp", "bench-flowhoi-manipulation"),
 }
+#: Single-stage model presets: ``hoisynth train --preset NAME`` trains OUT/full only and marks
+#: the folder single-stage in OUT/model.json.
+SINGLE_STAGE_PRESETS: dict[str, str] = {"bench-single": "bench-single-stage"}
 PRESET_ALIASES: dict[str, str] = {}
 
 
 def list_presets() -> list[str]:
     """Names accepted by :meth:`TrainConfig.from_preset` (aliases included)."""
-    return sorted([*PRESETS, *PRESET_ALIASES, *TWO_STAGE_PRESETS])
+    return sorted([*PRESETS, *PRESET_ALIASES, *TWO_STAGE_PRESETS, *SINGLE_STAGE_PRESETS])
 
 
 # ---------------------------------------------------------------------- builders

@@ -17,7 +17,7 @@ import numpy as np
 
 from hoisynth._io import atomic_write_text
 from hoisynth.errors import HoisynthError
-from hoisynth.training.config import TWO_STAGE_PRESETS
+from hoisynth.training.config import SINGLE_STAGE_PRESETS, TWO_STAGE_PRESETS
 
 
 def train_two_stage(
@@ -30,15 +30,18 @@ def train_two_stage(
     """Train the two stages of ``preset`` on the dataset folder ``data`` into ``out``."""
     from hoisynth.training.trainer import train_command
 
-    if preset not in TWO_STAGE_PRESETS:
+    single = preset in SINGLE_STAGE_PRESETS
+    if preset not in TWO_STAGE_PRESETS and not single:
         raise HoisynthError(
-            f"{preset!r} is not a two-stage preset; use one of {sorted(TWO_STAGE_PRESETS)}"
+            f"{preset!r} is not a model preset; use one of "
+            f"{sorted([*TWO_STAGE_PRESETS, *SINGLE_STAGE_PRESETS])}"
         )
     if data is None:
-        raise HoisynthError("a two-stage preset needs --data DIR (a dataset folder)")
+        raise HoisynthError("a model preset needs --data DIR (a dataset folder)")
     out = Path(out)
-    stage_presets = TWO_STAGE_PRESETS[preset]
-    for stage, name in zip(("grasp", "full"), stage_presets, strict=True):
+    stage_presets = (SINGLE_STAGE_PRESETS[preset],) if single else TWO_STAGE_PRESETS[preset]
+    stages = ("full",) if single else ("grasp", "full")
+    for stage, name in zip(stages, stage_presets, strict=True):
         stage_overrides = [o for o in overrides if not o.startswith(("grasp.", "full."))]
         stage_overrides += [o.split(".", 1)[1] for o in overrides if o.startswith(f"{stage}.")]
         stage_overrides.append(f"data.path={data}")
@@ -49,7 +52,10 @@ def train_two_stage(
         BPSBasis(np.asarray(z["basis"], np.float64), float(z["radius"]), 0).save(out / "bps.npz")
     atomic_write_text(
         out / "model.json",
-        json.dumps({"preset": preset, "stages": stage_presets, "data": str(data)}, indent=2),
+        json.dumps(
+            {"preset": preset, "stages": stage_presets, "data": str(data), "single_stage": single},
+            indent=2,
+        ),
     )
     return out
 
@@ -62,6 +68,8 @@ def export_model(run: str | Path, dest: str | Path) -> Path:
     tmp = dest.with_name(dest.name + ".tmp-export")
     shutil.rmtree(tmp, ignore_errors=True)
     for stage in ("grasp", "full"):
+        if stage == "grasp" and not (run / stage).exists():  # a single-stage model
+            continue
         ckpt = resolve_checkpoint(run / stage)
         (tmp / stage).mkdir(parents=True)
         for name in ("config.json", "ema.safetensors"):
