@@ -177,3 +177,35 @@ def test_grasp_reference_from_the_synthesiser_guides_generation(pipe, tiny_model
                                  str(tmp_path / "g"), "--no-html"])  # fmt: skip
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "g" / "summary.json").read_text())["prompts"][0]["samples"]
+
+
+def test_grasp_reference_from_sequence_is_the_grasp_in_the_object_frame(tiny_dataset) -> None:
+    """The reference posed with the object at rest (identity, base at the origin) puts the hand
+    joints where the sequence has them relative to its (rotated, moved) object on frame 0."""
+    import json
+
+    from scipy.spatial.transform import Rotation
+
+    from hoisynth.data.sequence import HOISequence
+    from hoisynth.hands.openhand import OpenHand
+    from hoisynth.pipeline import GraspReference
+
+    index = json.loads((tiny_dataset / "index.json").read_text())["sequences"]
+    seq = HOISequence.load(tiny_dataset / index[0]["file"])
+    rot = Rotation.from_rotvec([0.0, 0.0, 0.7])  # make sure the object is turned
+    seq.object_orient[:] = (rot * Rotation.from_rotvec(seq.object_orient[0])).as_rotvec()
+    hand = OpenHand(flat_hand_mean=True)
+    g = int(seq.labels["grasp_frame"])
+    ref = GraspReference.from_sequence(seq, sides=("right", "left"), hand_model=hand)
+    world = seq.hand_outputs(hand, frames=[g])
+    r0 = Rotation.from_rotvec(seq.object_orient[0])
+    for side, params in ref.hands.items():
+        expected = r0.inv().apply(world[side].joints[0].double().numpy() - seq.object_transl[0])
+        out = hand.forward(
+            torch.as_tensor(params["global_orient"], dtype=torch.float32)[None],
+            torch.as_tensor(params["hand_pose"], dtype=torch.float32)[None],
+            torch.as_tensor(params["transl"], dtype=torch.float32)[None],
+            scale=float(seq.hands[side].scale),
+            side=side,
+        )
+        assert np.abs(out.joints[0].double().numpy() - expected).max() < 1e-4

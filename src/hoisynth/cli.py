@@ -349,6 +349,61 @@ def eval_cmd(
 @user_errors
 def benchmark(
     data: Annotated[Path, typer.Option(help="Dataset folder (synthetic or prepared GRAB).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Report path (.md/.csv/.json, plots).")],
+    model: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Row NAME=PATH[,guided][,sampler=S][,steps=K]; repeat it (default: default=default)."
+        ),
+    ] = None,
+    split: Annotated[str, typer.Option(help="Dataset split of the items.")] = "test",
+    items: Annotated[int | None, typer.Option(help="At most this many items (seeded).")] = None,
+    repetitions: Annotated[int, typer.Option(help="Generations per model for intervals.")] = 1,
+    samples_per_item: Annotated[int, typer.Option(help="Samples per item (>= 2 gives SD).")] = 1,
+    reference_items: Annotated[
+        int, typer.Option(help="Ground-truth training motions for FID/KID.")
+    ] = 500,
+    recognizer: Annotated[
+        str, typer.Option(help="Action recognizer: 'default' or a path.")
+    ] = "default",
+    frame_stride: Annotated[int, typer.Option(help="Physical metrics every Nth frame.")] = 1,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+) -> None:
+    """Paper-style table: ground truth and models (AR, FID, KID, DIV, MM, physics, motion)."""
+    import shlex
+    import sys
+
+    from hoisynth.eval.benchmark import (
+        BenchmarkConfig,
+        BenchmarkModel,
+        run_benchmark,
+        save_benchmark,
+    )
+    from hoisynth.eval.physical import PhysicalConfig
+    from hoisynth.eval.report import EvalConfig
+
+    models = [BenchmarkModel.parse(m) for m in (model or ["default=default"])]
+    cfg = BenchmarkConfig(
+        split=split,
+        max_items=items,
+        repetitions=repetitions,
+        samples_per_item=samples_per_item,
+        reference_items=reference_items,
+        recognizer=recognizer,
+        eval=EvalConfig(physical=PhysicalConfig(frame_stride=frame_stride)),
+        seed=seed,
+    )
+    report = run_benchmark(data, models, cfg)
+    command = "hoisynth " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    paths = save_benchmark(report, out, command)
+    typer.echo(paths[0].read_text())
+    typer.echo("wrote " + ", ".join(str(p) for p in paths))
+
+
+@app.command("text-following")
+@user_errors
+def text_following(
+    data: Annotated[Path, typer.Option(help="Dataset folder (synthetic or prepared GRAB).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Report path (.md and .json written).")],
     checkpoint: Annotated[str, typer.Option(help="'default' or a model folder.")] = "default",
     split: Annotated[str, typer.Option(help="Dataset split to evaluate on.")] = "test",
@@ -368,7 +423,7 @@ def benchmark(
         pipe, data, split, per_hand, seed, GenerationConfig(steps=steps)
     )
     table = result.to_markdown()
-    command = f"hoisynth benchmark --data {data} --checkpoint {checkpoint} --split {split} --per-hand {per_hand} --seed {seed}"
+    command = f"hoisynth text-following --data {data} --checkpoint {checkpoint} --split {split} --per-hand {per_hand} --seed {seed}"
     atomic_write_text(out.with_suffix(".md"), f"{table}\n\nCommand: `{command}`\n")
     atomic_write_text(out.with_suffix(".json"), json.dumps(result.__dict__, indent=1))
     typer.echo(table)

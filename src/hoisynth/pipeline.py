@@ -117,14 +117,20 @@ class GraspReference:
 
     @classmethod
     def from_sequence(
-        cls, seq: HOISequence, frame: int | None = None, sides: tuple[str, ...] | None = None
+        cls,
+        seq: HOISequence,
+        frame: int | None = None,
+        sides: tuple[str, ...] | None = None,
+        hand_model=None,  # noqa: ANN001
     ) -> GraspReference:
         """The grasp of a (dataset) sequence at ``frame`` (default: its ``grasp_frame`` label),
-        in the frame of the object's resting pose: DiffH2O's "dataset keyframe" reference.
+        moved into the frame of the object's pose on frame 0 (DiffH2O's "dataset keyframe").
 
         ``sides`` defaults to the sequence's ``active_hands`` label (both hands when absent).
-        The object must rest upright before the grasp (identity rotation on frame 0), as in
-        the synthetic set and GRAB after canonicalisation.
+        A hand's parameters move rigidly with ``p' = R0^T (p - t0)``: the global rotation becomes
+        ``R0^T R``, and since the model rotates about its rest root joint ``j0``, the
+        translation becomes ``R0^T (transl + j0 - t0) - j0`` (``hand_model``, default OpenHand,
+        gives ``j0``).
         """
         from scipy.spatial.transform import Rotation
 
@@ -133,19 +139,30 @@ class GraspReference:
             raise PipelineError(
                 f"grasp frame {g} is outside the sequence's {seq.num_frames} frames"
             )
-        if Rotation.from_rotvec(seq.object_orient[0]).magnitude() > 1e-3:
-            raise PipelineError(
-                "the sequence's object is not upright on frame 0; canonicalise it first"
-            )
         if sides is None:
             named = str(seq.labels.get("active_hands", "both"))
             sides = ("right", "left") if named not in ("right", "left") else (named,)
+        r0 = Rotation.from_rotvec(np.asarray(seq.object_orient[0], np.float64))
+        t0 = np.asarray(seq.object_transl[0], np.float64)
+        if hand_model is None:
+            from hoisynth.hands.openhand import OpenHand
+
+            hand_model = OpenHand()
         hands = {}
         for side in sides:
             track = seq.hands[side]
+            zeros = torch.zeros(1, 3)
+            betas = torch.as_tensor(track.betas, dtype=torch.float32)[None]
+            rest = hand_model.forward(
+                zeros, torch.zeros(1, 45), zeros, betas=betas if betas.numel() else None,
+                scale=float(track.scale), side=side, keypoints_only=True,
+            )  # fmt: skip
+            j0 = rest.joints[0, 0].double().numpy()
+            orient = r0.inv() * Rotation.from_rotvec(np.asarray(track.global_orient[g], np.float64))
+            transl = r0.inv().apply(np.asarray(track.transl[g], np.float64) + j0 - t0) - j0
             hands[side] = {
-                "global_orient": np.asarray(track.global_orient[g], np.float64),
-                "transl": np.asarray(track.transl[g] - seq.object_transl[0], np.float64),
+                "global_orient": orient.as_rotvec(),
+                "transl": transl,
                 "hand_pose": np.asarray(track.hand_pose[g], np.float64),
             }
         ref = cls(hands)

@@ -3,6 +3,10 @@
 - :mod:`.physical`: interpenetration volume/depth, contact ratio, IVU, Phy, in-contact flags.
 - :mod:`.motion`: sample/overall diversity, jerk, accelerations, T_vel, GE, HA, FDE, active hands.
 - :mod:`.controllability`: hand correctness of text prompts (DiffH2O Table 5).
+- :mod:`.recognition`: the action-recognition evaluator (GRU over hand joints, optionally with
+  the object's motion) trained on ground truth; :mod:`.feature_metrics`: AR, FID, KID, DIV, MM
+  on its embeddings.
+- :mod:`.benchmark`: the paper-style table (ground truth first, then models).
 - :mod:`.report`: evaluate folders of sequences, aggregate (mean and 95% interval) and write
   Markdown/CSV/JSON tables.
 
@@ -10,6 +14,17 @@ Each module's docstring lists its metrics with formula, unit and the paper varia
 """
 
 from hoisynth.eval.controllability import ControllabilityResult, prompt_of, text_controllability
+from hoisynth.eval.feature_metrics import (
+    FeatureMetrics,
+    MetricEstimate,
+    diversity,
+    feature_metrics,
+    fid,
+    frechet_distance,
+    kid,
+    multimodality,
+    top1_accuracy,
+)
 from hoisynth.eval.motion import (
     MotionTrajectories,
     ReferenceMotionMetrics,
@@ -49,6 +64,15 @@ from hoisynth.eval.report import (
 
 __all__ = [
     "METRICS",
+    "FeatureMetrics",
+    "MetricEstimate",
+    "diversity",
+    "feature_metrics",
+    "fid",
+    "frechet_distance",
+    "kid",
+    "multimodality",
+    "top1_accuracy",
     "ControllabilityResult",
     "EvalConfig",
     "EvalReport",

@@ -15,6 +15,8 @@ Metrics (definition; our reading in brackets):
   ``num_subsets`` random subsets of ``m`` samples from each set (``m`` = ``subset_size`` clipped
   to the smaller set), ``MMD^2_u = sum_{i!=j} k(x_i,x_j)/(m(m-1)) + sum_{i!=j} k(y_i,y_j)/(m(m-1))
   - 2 sum_{i,j} k(x_i,y_j)/m^2``. It can be slightly negative for equal distributions.
+  [:func:`feature_metrics` computes it on features divided by the reference's per-dimension
+  std, so that the kernel sees values of order one as with Inception features.]
 - ``div``: ``(1/S_d) sum_i ||v_i - v'_i||`` over ``S_d = 200`` random pairs of all samples
   (DiffH2O Eq. 7). [Each pair is two *distinct* samples, ``v_i`` uniform and ``v'_i`` uniform
   among the others, so the value is an unbiased estimate of the mean pairwise distance; Guo et
@@ -347,6 +349,7 @@ def feature_metrics(
     mm_pairs: int = 20,
     kid_subsets: int = 100,
     kid_subset_size: int = 1000,
+    kid_standardize: bool = True,
 ) -> FeatureMetrics:
     """All feature metrics of generated samples.
 
@@ -359,6 +362,10 @@ def feature_metrics(
         seed: base seed; repetition r uses an independent seed derived from it.
         div_pairs, mm_pairs: S_d and S_l.
         kid_subsets, kid_subset_size: KID subsets per repetition and their size.
+        kid_standardize: compute KID on features divided by the reference set's per-dimension
+            std. The cubic kernel ``(x.y / D + 1)^3`` assumes features of order one (as
+            Inception's); raw recognizer embeddings have norms of ~30, which makes KID values of
+            thousands whose sign is noise. FID is reported on the raw features.
     """
     gen = _features(gen_emb, "gen_emb", 2)
     ref = _features(ref_emb, "ref_emb", 2)
@@ -373,11 +380,19 @@ def feature_metrics(
     ar = top1_accuracy(logits, labels)
     fid_value = fid(gen, ref)
     # Separate seed streams so adding repetitions of one metric does not change the others.
+    scale = ref.std(axis=0) if kid_standardize else np.ones(ref.shape[1])
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    gen_k, ref_k = gen / scale, ref / scale
     kid_est = repeat_metric(
-        lambda s: kid(gen, ref, kid_subsets, kid_subset_size, s)[0], repetitions, seed
+        lambda s: kid(gen_k, ref_k, kid_subsets, kid_subset_size, s)[0], repetitions, seed
     )
     div_est = repeat_metric(lambda s: diversity(gen, div_pairs, s), repetitions, seed + 1)
-    mm_est = repeat_metric(lambda s: multimodality(gen, labels, mm_pairs, s), repetitions, seed + 2)
+    if np.unique(labels, return_counts=True)[1].max() >= 2:
+        mm_est = repeat_metric(
+            lambda s: multimodality(gen, labels, mm_pairs, s), repetitions, seed + 2
+        )
+    else:  # no class with two samples: MM is undefined (NaN) rather than an error for the set
+        mm_est = MetricEstimate(float("nan"), float("nan"))
     return FeatureMetrics(
         ar=MetricEstimate(ar, 0.0),
         fid=MetricEstimate(fid_value, 0.0),

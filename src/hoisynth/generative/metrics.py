@@ -61,3 +61,39 @@ def mmd_rbf(
     k = sum(torch.exp(-d2 / (2.0 * h * h)) for h in bandwidths)
     n = fa.shape[0]
     return float(k[:n, :n].mean() + k[n:, n:].mean() - 2.0 * k[:n, n:].mean())
+
+
+def frame_and_motion(
+    x: torch.Tensor, frame_mask: torch.Tensor | None = None, motion_weight: float = 1.0
+) -> torch.Tensor:
+    """Per pair of consecutive real frames: the frame and its weighted change to the next one.
+
+    A per-frame distance cannot tell smooth motion from noise with the same marginals; the
+    frame-to-frame change can, so distances on these pairs score both pose and motion.
+
+    Args:
+        x: (B, T, D) motions.
+        frame_mask: (B, T) bool, True on real frames (None: all real). A pair counts when both
+            of its frames are real.
+        motion_weight: factor on the change ``x[t + 1] - x[t]`` (e.g. ~1 / its typical size, so
+            that pose and motion weigh alike).
+
+    Returns:
+        (N, 2 D): ``[x[b, t], motion_weight * (x[b, t + 1] - x[b, t])]`` for every real pair, in
+        batch-major order.
+    """
+    x = torch.as_tensor(x)
+    if x.dim() != 3 or x.shape[1] < 2:
+        raise GenerativeConfigError(
+            f"motions must be (B, T, D) with T >= 2, got shape {tuple(x.shape)}"
+        )
+    if frame_mask is None:
+        frame_mask = torch.ones(x.shape[:2], dtype=torch.bool, device=x.device)
+    if tuple(frame_mask.shape) != tuple(x.shape[:2]):
+        raise GenerativeConfigError(
+            f"frame_mask must be (B, T) = {tuple(x.shape[:2])}, got {tuple(frame_mask.shape)}"
+        )
+    m = frame_mask.to(device=x.device, dtype=torch.bool)
+    both = m[:, 1:] & m[:, :-1]
+    pairs = torch.cat([x[:, :-1], float(motion_weight) * (x[:, 1:] - x[:, :-1])], dim=-1)
+    return pairs[both]

@@ -627,7 +627,10 @@ PRESETS["default-full"] = _preset(
 BENCH_STEPS = 1000
 _BENCH_OPT = dict(_DEFAULT_OPT, max_steps=BENCH_STEPS, ckpt_every=250)
 _BENCH_DATA = {"distance_mode": "scalar", "feature_dim": 117, "options": {"text_codes": True}}
-_BENCH_UNET = {"base_channels": 48, "channel_mults": (1, 2, 2), "emb_dim": 128, "norm_groups": 8}
+# An epsilon (noise) target needs an output layer at least as wide as the features (a narrower
+# one cannot reach every noise direction, so samples keep noise there; see
+# tests/test_learning_hoi.py): 128 channels for the 108/117 scalar-distance features.
+_BENCH_UNET = {"base_channels": 128, "channel_mults": (1, 1), "emb_dim": 128, "norm_groups": 8}
 _BENCH_DIFF = {
     "num_train_steps": 400,
     "schedule": "cosine",
@@ -639,8 +642,7 @@ PRESETS["bench-diffh2o-grasp"] = _preset(
     "unet1d-tiny",
     "diffusion",
     dict(_BENCH_DIFF, prediction="epsilon"),
-    {"stage": "grasp", "num_frames": 50, "distance_mode": "offset", "feature_dim": 192,
-     "options": {"text_codes": True}},
+    {"stage": "grasp", "num_frames": 50, **_BENCH_DATA, "feature_dim": 108},
     backbone_overrides=dict(_BENCH_UNET),
     **_BENCH_OPT,
 )  # fmt: skip
@@ -649,8 +651,7 @@ PRESETS["bench-diffh2o-interaction"] = _preset(
     "unet1d-tiny",
     "diffusion",
     dict(_BENCH_DIFF, prediction="x0"),
-    {"stage": "full", "num_frames": 200, "distance_mode": "offset", "feature_dim": 201,
-     "options": {"text_codes": True}},
+    {"stage": "full", "num_frames": 200, **_BENCH_DATA},
     backbone_overrides=dict(_BENCH_UNET),
     **_BENCH_OPT,
 )  # fmt: skip

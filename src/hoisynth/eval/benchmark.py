@@ -1,0 +1,395 @@
+"""The paper-style benchmark: ground truth and models on a dataset split, one table.
+
+For every item of a split (by default the unseen-object test split), each model generates a
+motion from the item's detailed text and object mesh; ground truth ("real mocap" in the papers)
+is the first row. Every row gets
+
+- physical metrics per hand on every frame (or a stride): IV, ID, CR, IVU, Phy
+  (:mod:`hoisynth.eval.physical`);
+- motion metrics: OD (and SD with ``samples_per_item >= 2``), jerk, accelerations, T_vel, and
+  against the item's ground truth GE, HA, FDE (:mod:`hoisynth.eval.motion`);
+- text controllability: whether the active hand(s) match the hands the text names;
+- feature metrics on an action recognizer's embeddings (:mod:`hoisynth.eval.recognition`):
+  AR (top-1 accuracy against the item's action), FID and KID against a **reference set of
+  ground-truth training motions** (objects the test split never shows, so ground truth itself
+  scores a small, non-zero FID: the floor a model can reach), DIV and MM
+  (:mod:`hoisynth.eval.feature_metrics`);
+- seconds per generated sequence.
+
+Intervals: with ``repetitions = R >= 2`` generations per model (different seeds), a cell is the
+mean over repetitions and the Student-t 95% interval of that mean (as DiffH2O / FlowHOI report
++-); with R = 1 the interval is over the sequences of the one repetition (feature metrics then
+have no interval). Ground truth is evaluated once.
+
+Models are folders that :meth:`hoisynth.HOIPipeline.from_pretrained` loads (two-stage or
+single-stage); a row may use DiffH2O's grasp guidance with the item's ground-truth grasp as the
+reference ("dataset keyframe", DiffH2O Sec. 4.3).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoisynth.errors import EvaluationError
+from hoisynth.eval.report import (
+    METRICS,
+    EvalConfig,
+    EvalReport,
+    MetricInfo,
+    SequenceEvaluation,
+    Summary,
+    build_report,
+    evaluate_sequence,
+    summarize,
+)
+
+FEATURE_METRICS: dict[str, MetricInfo] = {
+    "ar": MetricInfo("AR", "ratio", "higher", "FlowHOI S8 / DiffH2O B.2 (recognizer top-1)"),
+    "fid": MetricInfo("FID", "feat^2", "lower", "DiffH2O B.2 (vs GT training motions)"),
+    "kid": MetricInfo("KID", "kernel", "lower", "Binkowski et al. 2018 (vs GT training motions)"),
+    "div": MetricInfo("DIV", "feat", "closer", "DiffH2O Eq. 7 (closer to GT is better)"),
+    "mm": MetricInfo("MM", "feat", "closer", "DiffH2O B.2 (closer to GT is better)"),
+    "seconds": MetricInfo("s/seq", "s", "lower", "ours (generation time per sequence)"),
+}
+METRICS.update(FEATURE_METRICS)
+
+#: Columns of the Markdown table (the CSV/JSON have every metric).
+TABLE_METRICS: tuple[str, ...] = (
+    "ar", "fid", "kid", "div", "mm", "iv_cm3", "id_max_mm", "cr", "phy", "od", "sd",
+    "jerk_pos", "t_vel", "ge", "hand_total", "seconds",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class BenchmarkModel:
+    """One table row: a name, a model folder (or ``"default"``) and how to sample it.
+
+    Attributes:
+        name: row label.
+        checkpoint: model folder or ``"default"``.
+        grasp_guidance: steer the grasping stage toward the item's ground-truth grasp.
+        sampler, steps: sampling settings (None: the model's defaults).
+    """
+
+    name: str
+    checkpoint: str
+    grasp_guidance: bool = False
+    sampler: str | None = None
+    steps: int | None = None
+
+    @classmethod
+    def parse(cls, spec: str) -> BenchmarkModel:
+        """``NAME=PATH`` with optional ``,guided``, ``,sampler=S``, ``,steps=K`` suffixes."""
+        if "=" not in spec:
+            raise EvaluationError(
+                f"model spec {spec!r} is not NAME=PATH; write e.g. 'FlowHOI=runs/flowhoi'"
+            )
+        name, rest = spec.split("=", 1)
+        path, *opts = rest.split(",")
+        kwargs: dict[str, Any] = {}
+        for opt in opts:
+            key, _, value = opt.partition("=")
+            if key == "guided":
+                kwargs["grasp_guidance"] = True
+            elif key == "sampler" and value:
+                kwargs["sampler"] = value
+            elif key == "steps" and value.isdigit():
+                kwargs["steps"] = int(value)
+            else:
+                raise EvaluationError(
+                    f"unknown option {opt!r} in model spec {spec!r}; use guided, sampler=S, steps=K"
+                )
+        if not name.strip() or not path.strip():
+            raise EvaluationError(f"model spec {spec!r} needs a name and a path: NAME=PATH")
+        return cls(name.strip(), path.strip(), **kwargs)
+
+
+@dataclass(frozen=True)
+class BenchmarkConfig:
+    """Settings of :func:`run_benchmark`.
+
+    Attributes:
+        split: dataset split of the items.
+        max_items: at most this many items (seeded random subset), None for all.
+        repetitions: generations per model (different seeds) for the intervals.
+        samples_per_item: samples per item and repetition (>= 2 gives SD).
+        reference_split, reference_items: ground-truth set for FID/KID (seeded subset).
+        recognizer: recognizer path or ``"default"`` (the one shipped in the package).
+        feature_repetitions: repetitions of the random pairs/subsets of DIV/MM/KID.
+        eval: per-sequence evaluation settings (pitch, frame stride, ...).
+        seed: seed of the item subset and of the generations.
+    """
+
+    split: str = "test"
+    max_items: int | None = None
+    repetitions: int = 1
+    samples_per_item: int = 1
+    reference_split: str = "train"
+    reference_items: int = 500
+    recognizer: str = "default"
+    feature_repetitions: int = 10
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    seed: int = 0
+
+
+DEFAULT_RECOGNIZER = Path(__file__).resolve().parents[1] / "assets" / "recognizers" / "hands_object"
+
+
+def _records(directory: Path, split: str) -> list[dict]:
+    index = directory / "index.json"
+    if not index.is_file():
+        raise EvaluationError(f"{directory} has no index.json; pass a dataset folder")
+    records = [r for r in json.loads(index.read_text())["sequences"] if r["split"] == split]
+    if not records:
+        raise EvaluationError(f"{directory} has no '{split}' sequences; pick another --split")
+    return records
+
+
+def _subset(records: list[dict], count: int | None, seed: int) -> list[dict]:
+    if count is None or count >= len(records):
+        return records
+    pick = np.sort(np.random.default_rng(seed).choice(len(records), int(count), replace=False))
+    return [records[i] for i in pick]
+
+
+@dataclass
+class _Row:
+    """Evaluations of one model (all repetitions)."""
+
+    evaluations: list[list[SequenceEvaluation]] = field(default_factory=list)
+    sequences: list[list[Any]] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+
+
+def _feature_summary(
+    recognizer,  # noqa: ANN001
+    seqs: list,
+    actions: list[str],
+    ref_emb: np.ndarray,
+    cfg: BenchmarkConfig,
+    hand_model,  # noqa: ANN001
+) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
+    from hoisynth.eval.feature_metrics import feature_metrics
+    from hoisynth.eval.recognition import class_indices, embed_sequences
+
+    emb, logits = embed_sequences(recognizer, seqs, hand_model)
+    labels = class_indices(recognizer, actions)
+    fm = feature_metrics(emb, logits, labels, ref_emb, cfg.feature_repetitions, cfg.seed)
+    values = {k: v for k, v in fm.as_dict().items() if k in FEATURE_METRICS}
+    return values, logits.argmax(axis=1), labels
+
+
+def run_benchmark(
+    dataset_dir: str | Path,
+    models: list[BenchmarkModel],
+    config: BenchmarkConfig | None = None,
+    progress: bool = True,
+) -> EvalReport:
+    """Evaluate ground truth and every model on the split's items; see the module docstring.
+
+    Returns an :class:`EvalReport` (``.save(path)`` writes Markdown/CSV/JSON); its metadata
+    holds per-action AR per row (``"per_action_ar"``) and the settings.
+    """
+    from tqdm.auto import tqdm
+
+    from hoisynth.data.sequence import HOISequence
+    from hoisynth.eval.recognition import embed_sequences, load_recognizer
+    from hoisynth.geometry.mesh import ObjectMesh
+    from hoisynth.hands.openhand import OpenHand
+    from hoisynth.pipeline import GenerationConfig, GraspReference, HOIPipeline
+
+    cfg = config or BenchmarkConfig()
+    if cfg.repetitions < 1 or cfg.samples_per_item < 1:
+        raise EvaluationError("repetitions and samples_per_item must be >= 1")
+    names = [m.name for m in models]
+    if len(set(names)) != len(names) or "ground truth" in names:
+        raise EvaluationError(f"model names must be unique and not 'ground truth': {names}")
+    directory = Path(dataset_dir)
+    items = _subset(_records(directory, cfg.split), cfg.max_items, cfg.seed)
+    refs = _subset(_records(directory, cfg.reference_split), cfg.reference_items, cfg.seed + 1)
+    recognizer = load_recognizer(
+        DEFAULT_RECOGNIZER if cfg.recognizer == "default" else cfg.recognizer
+    )
+    hand = OpenHand(flat_hand_mean=True)
+    ref_emb, _ = embed_sequences(recognizer, [directory / r["file"] for r in refs], hand)
+
+    gt = [HOISequence.load(directory / r["file"]) for r in items]
+    names_gt = [Path(r["file"]).stem for r in items]
+    actions = [str(r["action"]) for r in items]
+    bar = tqdm(gt, desc="ground truth", disable=not progress, unit="seq")
+    gt_evals = [evaluate_sequence(s, hand, n, cfg.eval) for s, n in zip(bar, names_gt, strict=True)]
+
+    rows: dict[str, dict[str, Summary]] = {}
+    per_seq: dict[str, list[dict[str, Any]]] = {}
+    per_action: dict[str, dict[str, float]] = {}
+    gt_report = build_report(gt_evals, None, cfg.eval, generated_name="ground truth")
+    rows["ground truth"] = gt_report.rows["ground truth"]
+    per_seq["ground truth"] = gt_report.per_sequence["ground truth"]
+    feats, pred, labels = _feature_summary(recognizer, gt, actions, ref_emb, cfg, hand)
+    rows["ground truth"].update({k: summarize([v]) for k, v in feats.items() if "_std" not in k})
+    per_action["ground truth"] = _per_action(pred, labels, recognizer.classes)
+
+    for model in models:
+        pipe = HOIPipeline.from_pretrained(model.checkpoint, hand_model=OpenHand())
+        gen_cfg = GenerationConfig(sampler=model.sampler, steps=model.steps)
+        rep_rows: list[dict[str, Summary]] = []
+        rep_feats: list[dict[str, float]] = []
+        records: list[dict[str, Any]] = []
+        for rep in range(cfg.repetitions):
+            evals, seqs, seq_actions, seconds = [], [], [], []
+            bar = tqdm(
+                list(zip(items, gt, names_gt, strict=True)),
+                desc=f"{model.name} ({rep + 1}/{cfg.repetitions})",
+                disable=not progress,
+                unit="item",
+            )
+            for k, (rec, truth, name) in enumerate(bar):
+                text = truth.texts["detailed"][0]
+                mesh = ObjectMesh.from_trimesh(
+                    truth.object_mesh_trimesh(), repair=False, name=str(rec.get("object", "object"))
+                )
+                reference = GraspReference.from_sequence(truth) if model.grasp_guidance else None
+                t0 = time.perf_counter()
+                out = pipe.generate(
+                    text, mesh, cfg.samples_per_item, cfg.seed + 100_003 * rep + k, gen_cfg,
+                    grasp_reference=reference,
+                )  # fmt: skip
+                seconds.append((time.perf_counter() - t0) / cfg.samples_per_item)
+                for j, seq in enumerate(out):
+                    seq.metadata["reference_id"] = name
+                    seq.metadata["condition_id"] = f"{name}/{rep}"
+                    evals.append(evaluate_sequence(seq, hand, f"{name}_s{j}", cfg.eval))
+                    seqs.append(seq)
+                    seq_actions.append(actions[k])
+            report = build_report(evals, gt_evals, cfg.eval, generated_name=model.name)
+            row = report.rows[model.name]
+            row["seconds"] = summarize(seconds)
+            rep_rows.append(row)
+            feats, pred, labels = _feature_summary(
+                recognizer, seqs, seq_actions, ref_emb, cfg, hand
+            )
+            rep_feats.append(feats)
+            if rep == 0:
+                records = report.per_sequence[model.name]
+                per_action[model.name] = _per_action(pred, labels, recognizer.classes)
+        rows[model.name] = _combine(rep_rows, rep_feats)
+        per_seq[model.name] = records
+    meta = {
+        "dataset": str(directory),
+        "split": cfg.split,
+        "items": len(items),
+        "reference_split": cfg.reference_split,
+        "reference_items": len(refs),
+        "repetitions": cfg.repetitions,
+        "samples_per_item": cfg.samples_per_item,
+        "recognizer": str(cfg.recognizer),
+        "frame_stride": cfg.eval.physical.frame_stride,
+        "pitch_m": cfg.eval.physical.pitch_m,
+        "models": [m.__dict__ for m in models],
+        "per_action_ar": per_action,
+        "seed": cfg.seed,
+    }
+    return EvalReport(rows=rows, per_sequence=per_seq, metadata=meta)
+
+
+def _per_action(pred: np.ndarray, labels: np.ndarray, classes: list[str]) -> dict[str, float]:
+    out = {}
+    for c, name in enumerate(classes):
+        sel = labels == c
+        if sel.any():
+            out[name] = float((pred[sel] == c).mean())
+    return out
+
+
+def _combine(rep_rows: list[dict[str, Summary]], rep_feats: list[dict[str, float]]) -> dict:
+    """One row from R repetitions (see the module docstring for the intervals)."""
+    if len(rep_rows) == 1:
+        row = dict(rep_rows[0])
+        row.update({k: summarize([v]) for k, v in rep_feats[0].items() if "_std" not in k})
+        return row
+    keys = dict.fromkeys(k for r in rep_rows for k in r)
+    row = {k: summarize([r[k].mean for r in rep_rows if k in r]) for k in keys}
+    for k in rep_feats[0]:
+        if "_std" not in k:
+            row[k] = summarize([f[k] for f in rep_feats])
+    return row
+
+
+def save_benchmark(report: EvalReport, out: str | Path, command: str | None = None) -> list[Path]:
+    """Write ``OUT.md`` (table, command, notes), ``OUT.csv``, ``OUT.json`` and plots
+    ``OUT_metrics.png`` (bars with intervals), ``OUT_ar_per_action.png`` and
+    ``OUT_distributions.png`` (per-sequence IV / CR / penetration)."""
+    from hoisynth._io import atomic_write_text
+    from hoisynth.viz.plots import plot_metric_bars
+
+    paths = report.save(out)
+    base = paths[0].with_suffix("")
+    keys = [k for k in TABLE_METRICS if any(k in r for r in report.rows.values())]
+    text = report.to_markdown(keys)
+    if command:
+        text += f"\nCommand: `{command}`\n"
+    meta = report.metadata
+    text += (
+        f"\n{meta['items']} {meta['split']} items, {meta['repetitions']} repetition(s) x "
+        f"{meta['samples_per_item']} sample(s) per model; FID/KID against {meta['reference_items']} "
+        f"ground-truth {meta['reference_split']} motions; physical metrics every "
+        f"{meta['frame_stride']} frame(s) at {meta['pitch_m'] * 1000:g} mm pitch.\n"
+    )
+    atomic_write_text(paths[0], text)
+    table = {
+        name: {
+            METRICS[k].label: (s.mean, s.half_width if np.isfinite(s.half_width) else 0.0)
+            for k, s in row.items()
+            if k in keys and np.isfinite(s.mean)
+        }
+        for name, row in report.rows.items()
+    }
+    bars = base.with_name(base.name + "_metrics.png")
+    plot_metric_bars(
+        table, bars, title="Benchmark (mean, 95% interval)",
+        lower_is_better={METRICS[k].label: METRICS[k].better == "lower" for k in keys
+                         if METRICS[k].better != "closer"},
+    )  # fmt: skip
+    per_action = meta["per_action_ar"]
+    ar_table = {name: dict(v) for name, v in per_action.items()}
+    ar_png = base.with_name(base.name + "_ar_per_action.png")
+    plot_metric_bars(ar_table, ar_png, title="Action recognition accuracy per action")
+    dist_png = base.with_name(base.name + "_distributions.png")
+    _distributions(report, dist_png)
+    return [*paths, bars, ar_png, dist_png]
+
+
+def _distributions(report: EvalReport, out_png: Path) -> None:
+    """Box plots of per-sequence IV, max penetration depth and contact ratio per row."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    from hoisynth._io import atomic_open
+
+    metrics = [k for k in ("iv_cm3", "id_max_mm", "cr") if k in METRICS]
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.5 * len(metrics), 3.8))
+    for ax, k in zip(np.atleast_1d(axes), metrics, strict=True):
+        data, labels = [], []
+        for name, recs in report.per_sequence.items():
+            vals = np.array([r.get(k, np.nan) for r in recs], np.float64)
+            vals = vals[np.isfinite(vals)]
+            if vals.size:
+                data.append(vals)
+                labels.append(name)
+        if data:
+            ax.boxplot(data, tick_labels=labels, showfliers=False)
+        ax.set_title(f"{METRICS[k].label} [{METRICS[k].unit}] per sequence", fontsize=10)
+        ax.tick_params(axis="x", labelrotation=30, labelsize=8)
+        ax.grid(True, axis="y", alpha=0.3)
+    fig.tight_layout()
+    with atomic_open(out_png, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=110)
+    plt.close(fig)

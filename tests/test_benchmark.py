@@ -1,0 +1,108 @@
+"""The paper-style benchmark and the single-stage model it compares against."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hoisynth.errors import EvaluationError
+from hoisynth.pipeline import PipelineError
+
+
+@pytest.fixture(scope="module")
+def single_stage_model(tiny_dataset, tmp_path_factory):
+    from hoisynth.training.two_stage import train_two_stage
+
+    out = tmp_path_factory.mktemp("single") / "model"
+    overrides = [
+        "max_steps=20", "batch_size=4", "progress=false", "ckpt_every=20", "warmup_steps=2",
+        "backbone_overrides.dim=32", "backbone_overrides.ff_dim=64",
+        "backbone_overrides.num_layers=1", "ema_decay=0.9", "data.num_frames=64",
+    ]  # fmt: skip
+    return train_two_stage("bench-single", tiny_dataset, out, overrides)
+
+
+def test_single_stage_model_loads_and_generates(single_stage_model) -> None:
+    from hoisynth.pipeline import GenerationConfig, GraspReference, HOIPipeline
+
+    meta = json.loads((single_stage_model / "model.json").read_text())
+    assert meta["single_stage"] is True and not (single_stage_model / "grasp").exists()
+    pipe = HOIPipeline.from_pretrained(single_stage_model)
+    assert pipe.grasp is None
+    cfg = GenerationConfig(sampler="ddim", steps=5, num_frames=40, grasp_frames=10)
+    seqs = pipe.generate(
+        "The person lifts the glass with the right hand.", "glass_medium", 2, 0, cfg
+    )
+    assert len(seqs) == 2 and all(s.num_frames == 40 for s in seqs)
+    assert 1 <= seqs[0].labels["grasp_frame"] < 39
+    again = pipe.generate(
+        "The person lifts the glass with the right hand.", "glass_medium", 2, 0, cfg
+    )
+    assert np.array_equal(seqs[0].hands["right"].transl, again[0].hands["right"].transl)
+    ref = GraspReference({"right": {"global_orient": np.zeros(3), "transl": np.zeros(3),
+                                    "hand_pose": np.zeros(45)}})  # fmt: skip
+    with pytest.raises(PipelineError, match="single-stage"):
+        pipe.generate("The person lifts the glass.", "glass_medium", 1, 0, cfg, ref)
+
+
+def test_model_spec_parsing() -> None:
+    from hoisynth.eval.benchmark import BenchmarkModel
+
+    m = BenchmarkModel.parse("DiffH2O=runs/d,guided,sampler=ddim,steps=50")
+    assert (m.name, m.checkpoint, m.grasp_guidance, m.sampler, m.steps) == (
+        "DiffH2O",
+        "runs/d",
+        True,
+        "ddim",
+        50,
+    )
+    for bad in ("no-equals", "=path", "x=p,unknown"):
+        with pytest.raises(EvaluationError):
+            BenchmarkModel.parse(bad)
+
+
+def test_benchmark_table_ground_truth_scores_what_it_should(
+    tiny_dataset, tiny_model, single_stage_model, tmp_path
+) -> None:
+    from hoisynth.eval.benchmark import (
+        BenchmarkConfig,
+        BenchmarkModel,
+        run_benchmark,
+        save_benchmark,
+    )
+    from hoisynth.eval.physical import PhysicalConfig
+    from hoisynth.eval.report import EvalConfig
+
+    models = [
+        BenchmarkModel("two-stage", str(tiny_model), steps=4),
+        BenchmarkModel("two-stage guided", str(tiny_model), grasp_guidance=True, steps=4),
+        BenchmarkModel("single", str(single_stage_model), sampler="ddim", steps=4),
+    ]
+    cfg = BenchmarkConfig(
+        split="train",
+        max_items=3,
+        reference_items=6,
+        eval=EvalConfig(physical=PhysicalConfig(frame_stride=10)),
+        feature_repetitions=2,
+    )
+    report = run_benchmark(tiny_dataset, models, cfg, progress=False)
+    assert list(report.rows) == ["ground truth", "two-stage", "two-stage guided", "single"]
+    gt = report.rows["ground truth"]
+    # The shipped recognizer was trained on the full synthetic set: it knows these actions.
+    assert gt["ar"].mean >= 2 / 3
+    # Ground truth touches its object, barely penetrates, and uses the hands its text names.
+    assert gt["cr"].mean > 0 and gt["id_max_mm"].mean < 6.0
+    assert gt["hand_total"].mean == 1.0
+    # The reference for FID is different motions (other items): finite and non-negative.
+    for name, row in report.rows.items():
+        assert np.isfinite(row["fid"].mean) and row["fid"].mean >= 0, name
+        assert 0.0 <= row["ar"].mean <= 1.0
+    assert report.rows["two-stage"]["seconds"].mean > 0
+    assert report.metadata["items"] == 3
+    paths = save_benchmark(report, tmp_path / "table", command="hoisynth benchmark ...")
+    md = paths[0].read_text()
+    assert "| ground truth |" in md and "AR" in md and "hoisynth benchmark" in md
+    assert all(p.is_file() and p.stat().st_size > 0 for p in paths)
+    assert {p.suffix for p in paths} == {".md", ".csv", ".json", ".png"}
