@@ -106,3 +106,15 @@ def test_benchmark_table_ground_truth_scores_what_it_should(
     assert "| ground truth |" in md and "AR" in md and "hoisynth benchmark" in md
     assert all(p.is_file() and p.stat().st_size > 0 for p in paths)
     assert {p.suffix for p in paths} == {".md", ".csv", ".json", ".png"}
+
+
+def test_recognizer_cli_reports_accuracy(tiny_dataset) -> None:
+    from typer.testing import CliRunner
+
+    from hoisynth.cli import app
+
+    result = CliRunner().invoke(app, ["recognizer", "eval", "--data", str(tiny_dataset), "--split", "train"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "train accuracy" in result.output
+    bad = CliRunner().invoke(app, ["recognizer", "eval", "--data", str(tiny_dataset), "--recognizer", "/nonexistent"])  # fmt: skip
+    assert bad.exit_code != 0 and "error" in bad.output.lower()

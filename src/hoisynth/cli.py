@@ -40,6 +40,10 @@ app.add_typer(mesh_app, name="mesh")
 app.add_typer(objects_app, name="objects")
 app.add_typer(seq_app, name="seq")
 app.add_typer(data_app, name="data")
+recognizer_app = typer.Typer(
+    help="The action-recognition evaluator (AR/FID/KID/DIV/MM features).", no_args_is_help=True
+)
+app.add_typer(recognizer_app, name="recognizer")
 
 
 def user_errors(fn: F) -> F:
@@ -427,6 +431,50 @@ def text_following(
     atomic_write_text(out.with_suffix(".md"), f"{table}\n\nCommand: `{command}`\n")
     atomic_write_text(out.with_suffix(".json"), json.dumps(result.__dict__, indent=1))
     typer.echo(table)
+
+
+@recognizer_app.command("train")
+@user_errors
+def recognizer_train(
+    data: Annotated[Path, typer.Option(help="Dataset folder with index.json.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (or X.safetensors).")],
+    variant: Annotated[str, typer.Option(help="'hands' or 'hands_object'.")] = "hands_object",
+    epochs: Annotated[int, typer.Option(help="Training epochs.")] = 20,
+    split: Annotated[str, typer.Option(help="Split to train on.")] = "train",
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+) -> None:
+    """Train the GRU action recognizer on ground-truth motions and report its accuracy."""
+    from hoisynth.eval.recognition import RecognizerConfig, evaluate_recognizer, train_recognizer
+
+    cfg = RecognizerConfig(variant=variant, epochs=epochs, seed=seed)
+    result = train_recognizer(data, out, cfg, split=split)
+    typer.echo(
+        f"trained {variant} recognizer in {result.seconds:.0f} s: train accuracy "
+        f"{result.train_accuracy:.3f}, validation {result.val_accuracy:.3f}; saved {result.path}"
+    )
+    try:
+        acc = evaluate_recognizer(result.model, data, "test")
+        typer.echo(f"test accuracy {acc.accuracy:.3f}")
+    except HoisynthError:
+        typer.echo("no test split to report")
+
+
+@recognizer_app.command("eval")
+@user_errors
+def recognizer_eval(
+    data: Annotated[Path, typer.Option(help="Dataset folder with index.json.")],
+    recognizer: Annotated[str, typer.Option(help="'default' or a recognizer path.")] = "default",
+    split: Annotated[str, typer.Option(help="Split to evaluate.")] = "test",
+) -> None:
+    """Top-1 accuracy (overall and per action) of a recognizer on a dataset split."""
+    from hoisynth.eval.benchmark import DEFAULT_RECOGNIZER
+    from hoisynth.eval.recognition import evaluate_recognizer, load_recognizer
+
+    model = load_recognizer(DEFAULT_RECOGNIZER if recognizer == "default" else recognizer)
+    acc = evaluate_recognizer(model, data, split)
+    typer.echo(f"{split} accuracy {acc.accuracy:.4f} on {sum(acc.counts.values())} sequences")
+    for name, value in acc.per_class.items():
+        typer.echo(f"  {name:<18} {value:.3f}  (n={acc.counts[name]})")
 
 
 @seq_app.command("info")

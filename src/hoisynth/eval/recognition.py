@@ -154,9 +154,9 @@ class RecognizerConfig:
     layers: int = 2
     embed_dim: int = 64
     dropout: float = 0.1
-    fps: float = 20.0
+    fps: float = 10.0
     max_frames: int = 200
-    epochs: int = 30
+    epochs: int = 20
     lr: float = 2e-3
     weight_decay: float = 1e-2
     batch_size: int = 32

@@ -126,6 +126,8 @@ class TrainConfig:
         precision: ``"auto"`` (bf16 on CUDA if supported, else fp32), ``"fp32"``, ``"bf16"``,
             ``"fp16"``; mixed precision is used on GPU only.
         device: ``"auto"``, ``"cpu"`` or ``"cuda"``.
+        num_threads: CPU threads of torch (0: torch's default). Use 1 when several jobs share
+            the cores: two-thread ops wait on a busy core and run ~20x slower.
         log_every: steps between CSV rows (mean over the window).
         ckpt_every: steps between checkpoints (a final one is always written).
         keep_last: checkpoints kept.
@@ -159,6 +161,7 @@ class TrainConfig:
     feature_weights: list[float] | None = None
     precision: str = "auto"
     device: str = "auto"
+    num_threads: int = 0
     log_every: int = 50
     ckpt_every: int = 5000
     keep_last: int = 3

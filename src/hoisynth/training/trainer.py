@@ -674,6 +674,8 @@ def train(
         :class:`TrainResult`.
     """
     device = resolve_device(config.device)
+    if config.num_threads > 0:
+        torch.set_num_threads(int(config.num_threads))
     created = not torch.distributed.is_initialized()
     info = init_distributed(device.type)
     try:
