@@ -118,3 +118,20 @@ def test_recognizer_cli_reports_accuracy(tiny_dataset) -> None:
     assert "train accuracy" in result.output
     bad = CliRunner().invoke(app, ["recognizer", "eval", "--data", str(tiny_dataset), "--recognizer", "/nonexistent"])  # fmt: skip
     assert bad.exit_code != 0 and "error" in bad.output.lower()
+
+
+def test_parallel_evaluation_matches_serial(tiny_dataset) -> None:
+    from hoisynth.data.sequence import HOISequence
+    from hoisynth.eval.benchmark import evaluate_all
+    from hoisynth.eval.physical import PhysicalConfig
+    from hoisynth.eval.report import EvalConfig
+
+    index = json.loads((tiny_dataset / "index.json").read_text())["sequences"][:3]
+    seqs = [HOISequence.load(tiny_dataset / r["file"]) for r in index]
+    names = [r["file"] for r in index]
+    cfg = EvalConfig(physical=PhysicalConfig(frame_stride=10))
+    serial = evaluate_all(seqs, names, cfg, workers=1, progress=False)
+    parallel = evaluate_all(seqs, names, cfg, workers=2, progress=False)
+    assert [e.name for e in parallel] == names
+    for a, b in zip(serial, parallel, strict=True):
+        assert a.values() == pytest.approx(b.values(), nan_ok=True)

@@ -371,6 +371,7 @@ def benchmark(
         str, typer.Option(help="Action recognizer: 'default' or a path.")
     ] = "default",
     frame_stride: Annotated[int, typer.Option(help="Physical metrics every Nth frame.")] = 1,
+    workers: Annotated[int, typer.Option(help="Processes for the per-sequence metrics.")] = 1,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
 ) -> None:
     """Paper-style table: ground truth and models (AR, FID, KID, DIV, MM, physics, motion)."""
@@ -396,6 +397,7 @@ def benchmark(
         recognizer=recognizer,
         eval=EvalConfig(physical=PhysicalConfig(frame_stride=frame_stride)),
         seed=seed,
+        workers=workers,
     )
     report = run_benchmark(data, models, cfg)
     command = "hoisynth " + " ".join(shlex.quote(a) for a in sys.argv[1:])

@@ -124,6 +124,7 @@ class BenchmarkConfig:
         feature_repetitions: repetitions of the random pairs/subsets of DIV/MM/KID.
         eval: per-sequence evaluation settings (pitch, frame stride, ...).
         seed: seed of the item subset and of the generations.
+        workers: processes for the per-sequence metrics (1: in this process).
     """
 
     split: str = "test"
@@ -136,6 +137,7 @@ class BenchmarkConfig:
     feature_repetitions: int = 10
     eval: EvalConfig = field(default_factory=EvalConfig)
     seed: int = 0
+    workers: int = 1
 
 
 DEFAULT_RECOGNIZER = Path(__file__).resolve().parents[1] / "assets" / "recognizers" / "hands_object"
@@ -222,8 +224,9 @@ def run_benchmark(
     gt = [HOISequence.load(directory / r["file"]) for r in items]
     names_gt = [Path(r["file"]).stem for r in items]
     actions = [str(r["action"]) for r in items]
-    bar = tqdm(gt, desc="ground truth", disable=not progress, unit="seq")
-    gt_evals = [evaluate_sequence(s, hand, n, cfg.eval) for s, n in zip(bar, names_gt, strict=True)]
+    t_start = time.perf_counter()
+    gt_evals = evaluate_all(gt, names_gt, cfg.eval, cfg.workers, "eval ground truth", progress)
+    gt_eval_seconds = time.perf_counter() - t_start
 
     rows: dict[str, dict[str, Summary]] = {}
     per_seq: dict[str, list[dict[str, Any]]] = {}
@@ -242,7 +245,7 @@ def run_benchmark(
         rep_feats: list[dict[str, float]] = []
         records: list[dict[str, Any]] = []
         for rep in range(cfg.repetitions):
-            evals, seqs, seq_actions, seconds = [], [], [], []
+            seqs, seq_names, seq_actions, seconds = [], [], [], []
             bar = tqdm(
                 list(zip(items, gt, names_gt, strict=True)),
                 desc=f"{model.name} ({rep + 1}/{cfg.repetitions})",
@@ -264,9 +267,12 @@ def run_benchmark(
                 for j, seq in enumerate(out):
                     seq.metadata["reference_id"] = name
                     seq.metadata["condition_id"] = f"{name}/{rep}"
-                    evals.append(evaluate_sequence(seq, hand, f"{name}_s{j}", cfg.eval))
                     seqs.append(seq)
+                    seq_names.append(f"{name}_s{j}")
                     seq_actions.append(actions[k])
+            evals = evaluate_all(
+                seqs, seq_names, cfg.eval, cfg.workers, f"eval {model.name}", progress
+            )
             report = build_report(evals, gt_evals, cfg.eval, generated_name=model.name)
             row = report.rows[model.name]
             row["seconds"] = summarize(seconds)
@@ -294,8 +300,56 @@ def run_benchmark(
         "models": [m.__dict__ for m in models],
         "per_action_ar": per_action,
         "seed": cfg.seed,
+        "workers": cfg.workers,
+        "seconds_total": round(time.perf_counter() - t_start, 1),
+        "seconds_eval_per_gt_sequence": round(gt_eval_seconds / max(len(gt), 1), 3),
     }
     return EvalReport(rows=rows, per_sequence=per_seq, metadata=meta)
+
+
+_WORKER_HAND = None
+
+
+def _worker_init(one_thread: bool = True) -> None:
+    global _WORKER_HAND
+    import torch
+
+    from hoisynth.hands.openhand import OpenHand
+
+    if one_thread:  # worker processes share the cores: one thread each
+        torch.set_num_threads(1)
+    _WORKER_HAND = OpenHand(flat_hand_mean=True)
+
+
+def _worker_eval(task: tuple) -> SequenceEvaluation:
+    seq, name, config = task
+    return evaluate_sequence(seq, _WORKER_HAND, name, config)
+
+
+def evaluate_all(
+    seqs: list,
+    names: list[str],
+    config: EvalConfig,
+    workers: int = 1,
+    desc: str = "eval",
+    progress: bool = True,
+) -> list[SequenceEvaluation]:
+    """:func:`evaluate_sequence` of every sequence (OpenHand), in order, on ``workers``
+    processes (spawned, one torch thread each); results do not depend on ``workers``."""
+    from tqdm.auto import tqdm
+
+    tasks = [(s, n, config) for s, n in zip(seqs, names, strict=True)]
+    if workers <= 1 or len(tasks) < 2:
+        if _WORKER_HAND is None:
+            _worker_init(one_thread=False)
+        return [_worker_eval(t) for t in tqdm(tasks, desc=desc, disable=not progress, unit="seq")]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(min(workers, len(tasks)), ctx, initializer=_worker_init) as pool:
+        it = pool.map(_worker_eval, tasks, chunksize=2)
+        return list(tqdm(it, total=len(tasks), desc=desc, disable=not progress, unit="seq"))
 
 
 def _per_action(pred: np.ndarray, labels: np.ndarray, classes: list[str]) -> dict[str, float]:
