@@ -589,6 +589,9 @@ def generate(
         Path | None, typer.Option(help="File of prompts (one per line, or OBJECT<TAB>TEXT).")
     ] = None,
     no_postprocess: Annotated[bool, typer.Option(help="Skip the light post-processing.")] = False,
+    no_refine: Annotated[
+        bool, typer.Option(help="Skip the contact refinement (hands out of / onto the object).")
+    ] = False,
     html: Annotated[bool, typer.Option(help="Also write a viewer page (index.html).")] = True,
 ) -> None:
     """Generate hand-object motion from text for an object mesh (or a built-in object)."""
@@ -619,6 +622,7 @@ def generate(
         sampler=sampler, steps=steps, guidance_scale=guidance_scale, join=join,
         grasp_guidance_scale=grasp_guidance_scale, num_frames=frames,
         postprocess=not no_postprocess,
+        refine_contacts=not no_refine,
     )  # fmt: skip
     results = []
     for k, (prompt, obj) in enumerate(jobs):

@@ -61,6 +61,9 @@ class GenerationConfig:
         grasp_frames: frames of the grasping stage (default: the training median).
         num_frames: total frames (default: the training median).
         postprocess: apply the light post-processing.
+        refine_contacts: with ``postprocess``, also refine hand translations so that hands do
+            not sink into the object and the nearest hand touches it while it moves
+            (:func:`hoisynth.refine.refine_contacts`).
     """
 
     sampler: str | None = None
@@ -72,6 +75,7 @@ class GenerationConfig:
     grasp_frames: int | None = None
     num_frames: int | None = None
     postprocess: bool = True
+    refine_contacts: bool = True
 
 
 @dataclass
@@ -607,9 +611,18 @@ class HOIPipeline:
         res = self.generate_features(text, object_mesh, num_samples, seed, cfg, grasp_reference)
         seconds = time.perf_counter() - t0
         out = []
+        sdf = None
+        if cfg.postprocess and cfg.refine_contacts:
+            from hoisynth.geometry.sdf_grid import SDFGrid
+            from hoisynth.refine import RefineConfig
+
+            rc = RefineConfig()
+            sdf = SDFGrid.from_mesh(
+                res.mesh, resolution=rc.grid_resolution, padding=rc.reach + 0.01
+            )
         for b in range(num_samples):
             seq = self._decode(
-                res.full[b].numpy(), res.mesh, check_prompt(text), res.grasp_frames, cfg
+                res.full[b].numpy(), res.mesh, check_prompt(text), res.grasp_frames, cfg, sdf
             )
             velocity = self.transition_wrist_velocity(seq, res.grasp_frames - 1)
             seq.metadata.update(
@@ -631,7 +644,13 @@ class HOIPipeline:
         }
 
     def _decode(
-        self, features: np.ndarray, mesh: ObjectMesh, text: str, n_g: int, cfg: GenerationConfig
+        self,
+        features: np.ndarray,
+        mesh: ObjectMesh,
+        text: str,
+        n_g: int,
+        cfg: GenerationConfig,
+        sdf=None,  # noqa: ANN001 - SDFGrid of ``mesh`` for the contact refinement
     ) -> HOISequence:
         frames = features.shape[0]
         zeros = np.zeros((frames, 3), np.float32)
@@ -654,6 +673,10 @@ class HOIPipeline:
         seq = self.codec.decode(features, template, reference_position=self.object_position)
         if cfg.postprocess:
             seq = postprocess(seq, mesh, n_g - 1)
+            if cfg.refine_contacts:
+                from hoisynth.refine import refine_contacts
+
+                seq = refine_contacts(seq, mesh, self.hand_model, n_g - 1, sdf=sdf)
         seq.validate()
         return seq
 

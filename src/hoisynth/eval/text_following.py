@@ -8,9 +8,9 @@ text and object and measure:
   after the grasp) match the hand(s) the text names (``parse_hands_from_text``); per named hand
   and in total, DiffH2O Table 5 style. Prompts of the ``pass`` action name both hands but use them
   one after the other, so they are left out of this figure;
-- **held while moved**: the fraction of samples in which, on every frame where the object is away
-  from its resting pose (moved > 1 cm or turned > 10 degrees), at least one hand touches it (no
-  floating object);
+- **held while moved**: the fraction of samples in which, on every frame where the object is off
+  the table (lowest point > 5 mm up) or moving (> 5 cm/s or > 30 deg/s), at least one hand touches
+  it (no floating object);
 - **penetration**: mean over frames and hands of the deepest hand vertex inside the object (mm).
 """
 
@@ -50,16 +50,15 @@ class TextFollowingResult:
 
 
 def held_while_moved(seq: HOISequence, in_contact: np.ndarray) -> bool:
-    """Whether some hand touches the object on every frame where it is off its resting pose.
+    """Whether some hand touches the object on every frame where the object needs one: off
+    the table or moving (:func:`hoisynth.refine.unsupported_frames`; an object put down
+    elsewhere on the table needs no hand).
 
     ``in_contact`` is (T,) bool: any hand in contact on that frame.
     """
-    from scipy.spatial.transform import Rotation
+    from hoisynth.refine import unsupported_frames
 
-    moved = np.linalg.norm(seq.object_transl - seq.object_transl[0], axis=1) > 0.01
-    rel = Rotation.from_rotvec(seq.object_orient) * Rotation.from_rotvec(seq.object_orient[0]).inv()
-    moved |= rel.magnitude() > np.deg2rad(10)
-    return bool(np.all(in_contact[moved]))
+    return bool(np.all(in_contact[unsupported_frames(seq)]))
 
 
 def evaluate_text_following(

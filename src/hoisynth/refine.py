@@ -1,0 +1,245 @@
+"""Contact refinement: a light, switchable clean-up of generated motions' hand placement.
+
+A small generative model gets the hand *roughly* right: a few millimetres inside the object, or
+hovering a few millimetres off it while the object flies. :func:`refine_contacts` moves each
+hand's translation (never its pose or the object) by a smooth per-frame offset so that
+
+- no hand vertex is deeper than ``max_depth`` inside the object (pushed out along the signed
+  distance gradient at the deepest vertex), and
+- on every frame after the grasp where the object is off the table or moving, the hand
+  nearest to the object touches it (pulled in along the gradient at its closest vertex, to
+  ``contact_gap`` from the surface) when it is within ``reach`` of it; a hand further away is
+  left alone, as the motion is then not a grasp that a nudge could fix.
+
+Finally, after the last frame a hand touches the object, the object stays where it was let go,
+resting on the table (a small model sometimes lets go while the object still drifts).
+
+Offsets are found in the object's frame on the object's signed-distance grid, rotated to the
+world, Gaussian-smoothed over time (``sigma`` frames) and applied in a few passes (smoothing
+spreads an isolated correction, so each pass re-measures), then one unsmoothed pass puts the
+small remaining corrections exactly in place. Pure translations move every vertex
+by the same vector, so one pass costs one batched hand forward and one grid query per hand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from hoisynth.data.sequence import HandTrack, HOISequence
+from hoisynth.geometry.mesh import ObjectMesh
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of :func:`refine_contacts` (metres, frames).
+
+    Attributes:
+        max_depth: deepest allowed penetration of any hand vertex.
+        contact_gap: distance to the surface a pulled-in hand's ``contact_vertices``-th
+            closest vertex is brought to.
+        contact_threshold: a hand touches the object when ``contact_vertices`` of its vertices
+            are within this distance (the contact test of the evaluation).
+        reach: only hands within this distance are pulled in.
+        lift, speed, angular_speed_deg: the object needs a hand on frames where it is
+            higher than ``lift`` above the table or moves faster (:func:`unsupported_frames`).
+        sigma: Gaussian smoothing of the offsets over time (frames).
+        passes: measure-correct-smooth passes (then one unsmoothed pass).
+        settle_after_release: after the last frame a hand touches the object, keep the object
+            where it was let go, on the table (it does not move by itself).
+        grid_resolution: cells along the longest side of the object's SDF grid.
+    """
+
+    max_depth: float = 0.002
+    contact_gap: float = 0.003
+    contact_threshold: float = 0.005
+    contact_vertices: int = 10
+    reach: float = 0.06
+    lift: float = 0.005
+    speed: float = 0.05
+    angular_speed_deg: float = 30.0
+    sigma: float = 1.5
+    passes: int = 4
+    settle_after_release: bool = True
+    grid_resolution: int = 48
+
+
+def unsupported_frames(
+    seq: HOISequence, lift: float = 0.005, speed: float = 0.05, angular_speed_deg: float = 30.0
+) -> np.ndarray:
+    """(T,) bool: frames on which the object needs a hand: it is off the table (its lowest
+    vertex more than ``lift`` above z = 0) or moving (faster than ``speed`` m/s or
+    ``angular_speed_deg`` deg/s, central differences). An object resting on the table, wherever
+    it was put down, needs no hand."""
+    from scipy.spatial.transform import Rotation
+
+    rot = seq.object_rotations()
+    trans = np.asarray(seq.object_transl, np.float64)
+    verts = np.asarray(seq.object_vertices, np.float64)
+    lowest = np.einsum("tij,vj->tvi", rot, verts)[..., 2].min(axis=1) + trans[:, 2]
+    need = lowest > lift
+    if seq.num_frames >= 3:
+        vel = np.gradient(trans, axis=0) * seq.fps
+        rots = Rotation.from_matrix(rot)
+        ang = np.zeros(seq.num_frames)
+        step = (rots[1:] * rots[:-1].inv()).magnitude() * seq.fps  # rad/s between frames
+        ang[1:] = np.maximum(ang[1:], step)
+        ang[:-1] = np.maximum(ang[:-1], step)
+        need |= np.linalg.norm(vel, axis=1) > speed
+        need |= ang > np.deg2rad(angular_speed_deg)
+    return need
+
+
+def _moved_frames(seq: HOISequence, cfg: RefineConfig) -> np.ndarray:
+    return unsupported_frames(seq, cfg.lift, cfg.speed, cfg.angular_speed_deg)
+
+
+def refine_contacts(
+    seq: HOISequence,
+    mesh: ObjectMesh,
+    hand_model,  # noqa: ANN001 - HandModel (flat_hand_mean=True or with encode_hand_pose)
+    grasp_frame: int = 0,
+    config: RefineConfig | None = None,
+    sdf=None,  # noqa: ANN001 - optional SDFGrid of ``mesh`` in its own frame
+) -> HOISequence:
+    """A copy of ``seq`` with hand translations refined (see the module docstring).
+
+    Args:
+        seq: the motion; its object is ``mesh`` (object frame = the mesh's coordinates).
+        mesh: the object mesh.
+        hand_model: the hand model of ``seq``.
+        grasp_frame: contact is only enforced from this frame on.
+        config: thresholds and smoothing.
+        sdf: a prebuilt signed-distance grid of ``mesh`` (padding >= ``reach``), else built here.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    from hoisynth.geometry.sdf_grid import SDFGrid
+
+    cfg = config or RefineConfig()
+    sides = [s for s in seq.present_sides]
+    if not sides:
+        return seq
+    if sdf is None:
+        sdf = SDFGrid.from_mesh(mesh, resolution=cfg.grid_resolution, padding=cfg.reach + 0.01)
+    rot = seq.object_rotations()  # (T, 3, 3) object -> world
+    trans = np.asarray(seq.object_transl, np.float64)
+    moved = _moved_frames(seq, cfg)
+    moved[: max(int(grasp_frame), 0)] = False
+    offsets = {s: np.zeros((seq.num_frames, 3)) for s in sides}
+    passes = max(int(cfg.passes), 1)
+    for k_pass in range(passes + 1):
+        # The last pass is not smoothed: it puts the remaining corrections exactly in place
+        # (small, as the smoothed passes did most of the work).
+        smooth = cfg.sigma > 0 and k_pass < passes
+        current = _with_offsets(seq, offsets)
+        outputs = current.hand_outputs(hand_model)
+        step = {s: np.zeros((seq.num_frames, 3)) for s in sides}
+        closest = {}
+        for side in sides:
+            verts = outputs[side].vertices.detach().double().numpy()  # (T, V, 3) world
+            local = np.einsum("tji,tvj->tvi", rot, verts - trans[:, None])
+            pts = torch.as_tensor(local, dtype=torch.float32)
+            with torch.no_grad():
+                dist = sdf.query(pts).double().numpy()  # (T, V)
+            t_idx = np.arange(seq.num_frames)
+            deep = dist.argmin(axis=1)  # the deepest (or closest) vertex of each frame
+            dmin = dist[t_idx, deep]
+            # "Touching" means a patch, not one vertex: the k-th closest vertex's distance.
+            k = min(cfg.contact_vertices, dist.shape[1]) - 1
+            dk = np.partition(np.abs(dist), k, axis=1)[:, k]
+            normal = sdf.gradient(pts[t_idx, deep]).detach().double().numpy()  # (T, 3)
+            normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-9)
+            push = np.where(dmin < -cfg.max_depth, -dmin - cfg.max_depth * 0.5, 0.0)
+            step[side] += np.einsum("tij,tj->ti", rot, normal * push[:, None])
+            closest[side] = (dmin, dk, np.einsum("tij,tj->ti", rot, normal))
+        # Pull the nearest hand in on moved frames where no hand touches.
+        near = np.stack([closest[s][1] for s in sides])  # (H, T) k-th closest distances
+        nearest = near.argmin(axis=0)
+        gap = near[nearest, np.arange(seq.num_frames)]
+        pull = moved & (gap > cfg.contact_threshold) & (gap < cfg.reach)
+        for h, side in enumerate(sides):
+            sel = pull & (nearest == h)
+            dmin, dk, normal_w = closest[side]
+            # Bring the k-th vertex to ``contact_gap`` without sinking the closest one.
+            amount = np.minimum(dk - cfg.contact_gap, dmin + cfg.max_depth * 0.5)
+            step[side] -= normal_w * np.where(sel, np.maximum(amount, 0.0), 0.0)[:, None]
+        changed = False
+        for side in sides:
+            if np.abs(step[side]).max() > 1e-5:
+                changed = True
+            offsets[side] = offsets[side] + step[side]
+            if smooth:
+                offsets[side] = gaussian_filter1d(offsets[side], cfg.sigma, axis=0, mode="nearest")
+        if not changed:
+            break
+    out = _with_offsets(seq, offsets)
+    if cfg.settle_after_release:
+        out = _settle_after_release(out, hand_model, sdf, int(grasp_frame), cfg)
+    return out
+
+
+def _contact_frames(
+    seq: HOISequence,
+    hand_model,  # noqa: ANN001
+    sdf,  # noqa: ANN001
+    cfg: RefineConfig,
+) -> np.ndarray:
+    """(T,) bool: some hand touches the object (``contact_vertices`` within the threshold)."""
+    rot = seq.object_rotations()
+    trans = np.asarray(seq.object_transl, np.float64)
+    touch = np.zeros(seq.num_frames, bool)
+    for hand_out in seq.hand_outputs(hand_model).values():
+        verts = hand_out.vertices.detach().double().numpy()
+        local = np.einsum("tji,tvj->tvi", rot, verts - trans[:, None])
+        with torch.no_grad():
+            dist = sdf.query(torch.as_tensor(local, dtype=torch.float32)).double().numpy()
+        touch |= (np.abs(dist) < cfg.contact_threshold).sum(axis=1) >= cfg.contact_vertices
+    return touch
+
+
+def _settle_after_release(
+    seq: HOISequence,
+    hand_model,  # noqa: ANN001
+    sdf,  # noqa: ANN001
+    grasp_frame: int,
+    cfg: RefineConfig,
+) -> HOISequence:
+    """After the last frame a hand touches the object, the object stays where it was let go
+    (a released object does not go on moving by itself); let go higher than ``lift`` above
+    the table, it drops onto it."""
+    touch = _contact_frames(seq, hand_model, sdf, cfg)
+    touching = np.nonzero(touch[grasp_frame:])[0]
+    if touching.size == 0:
+        return seq
+    last = grasp_frame + int(touching[-1])
+    if last >= seq.num_frames - 1 or not unsupported_frames(seq)[last + 1 :].any():
+        return seq
+    transl = np.asarray(seq.object_transl, np.float64).copy()
+    orient = np.asarray(seq.object_orient, np.float64).copy()
+    transl[last + 1 :] = transl[last]
+    orient[last + 1 :] = orient[last]
+    rot = seq.object_rotations()[last]
+    lowest = (np.asarray(seq.object_vertices, np.float64) @ rot.T)[:, 2].min() + transl[last, 2]
+    if lowest > cfg.lift:  # let go in the air: it falls onto the table (a short, real drop)
+        transl[last + 1 :, 2] -= lowest
+    return replace(
+        seq, object_transl=transl.astype(np.float32), object_orient=orient.astype(np.float32)
+    )
+
+
+def _with_offsets(seq: HOISequence, offsets: dict[str, np.ndarray]) -> HOISequence:
+    hands = dict(seq.hands)
+    for side, off in offsets.items():
+        track = seq.hands[side]
+        hands[side] = HandTrack(
+            track.global_orient,
+            track.hand_pose,
+            (np.asarray(track.transl, np.float64) + off).astype(np.float32),
+            track.betas,
+            track.scale,
+            track.present,
+        )
+    return replace(seq, hands=hands)

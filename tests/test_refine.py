@@ -1,0 +1,96 @@
+"""Contact refinement: hands pushed out of the object, pulled onto it while it moves.
+
+Distances are checked with the exact signed distance of the mesh (libigl winding numbers), not
+the grid the refinement works on.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from hoisynth.data.sequence import HandTrack, HOISequence
+from hoisynth.geometry.mesh import ObjectMesh
+from hoisynth.hands.openhand import OpenHand
+from hoisynth.refine import RefineConfig, _moved_frames, refine_contacts
+
+
+@pytest.fixture(scope="module")
+def held_sequence(tiny_dataset):
+    """A ground-truth sequence of the solid cylinder (a hollow glass would let a pushed hand
+    pass into its cavity) whose object moves."""
+    index = json.loads((tiny_dataset / "index.json").read_text())["sequences"]
+    for rec in index:
+        if rec["object"].startswith("cylinder"):
+            seq = HOISequence.load(tiny_dataset / rec["file"])
+            if _moved_frames(seq, RefineConfig()).sum() > 10:
+                return seq
+    pytest.skip("tiny dataset has no cylinder sequence with a moving object")  # pragma: no cover
+
+
+STRIDE = 3  # exact distances on every third frame keep the test fast
+
+
+def _exact(seq: HOISequence, hand) -> np.ndarray:
+    """(T / STRIDE,) exact minimum signed distance (m) of both hands' vertices to the object."""
+    mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+    frames = np.arange(0, seq.num_frames, STRIDE)
+    rot = seq.object_rotations()[frames]
+    trans = np.asarray(seq.object_transl)[frames]
+    out = []
+    for hand_out in seq.hand_outputs(hand, frames=frames).values():
+        verts = hand_out.vertices.detach().double().numpy()
+        local = np.einsum("tji,tvj->tvi", rot, verts - trans[:, None])
+        out.append(mesh.signed_distance(local.reshape(-1, 3)).reshape(local.shape[:2]).min(1))
+    return np.min(out, axis=0)
+
+
+def _shift(seq: HOISequence, amount: float) -> HOISequence:
+    """Move both hands ``amount`` metres away from (negative: toward) the object's axis."""
+    hands = {}
+    for side, track in seq.hands.items():
+        centre = np.asarray(seq.object_transl, np.float64) + [0.0, 0.0, 0.04]
+        wrist = np.asarray(track.transl, np.float64)
+        direction = wrist - centre
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        hands[side] = HandTrack(track.global_orient, track.hand_pose,
+                                (wrist + amount * direction).astype(np.float32),
+                                track.betas, track.scale, track.present)  # fmt: skip
+    return replace(seq, hands=hands)
+
+
+def test_sunk_hand_is_pushed_out(held_sequence) -> None:
+    seq = held_sequence
+    hand = OpenHand(flat_hand_mean=True)
+    mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+    sunk = _shift(seq, -0.01)
+    before = _exact(sunk, hand)
+    assert before.min() < -0.005  # the test is meaningful: a hand is well inside
+    out = refine_contacts(sunk, mesh, hand, int(seq.labels["grasp_frame"]))
+    after = _exact(out, hand)
+    cfg = RefineConfig()
+    # Allowed depth plus the grid's interpolation error (~ a third of a 2 mm cell).
+    assert after.min() > -(cfg.max_depth + 0.0015)
+    # Only translations change; poses and the object stay.
+    for side in seq.hands:
+        assert np.array_equal(out.hands[side].hand_pose, sunk.hands[side].hand_pose)
+    assert np.array_equal(out.object_transl, sunk.object_transl)
+
+
+def test_hovering_hand_is_pulled_onto_the_moving_object(held_sequence) -> None:
+    seq = held_sequence
+    hand = OpenHand(flat_hand_mean=True)
+    mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+    hover = _shift(seq, 0.03)
+    moved = _moved_frames(seq, RefineConfig())[::STRIDE]
+    before = _exact(hover, hand)
+    assert np.mean(before[moved] > 0.005) > 0.9  # floating object before
+    out = refine_contacts(hover, mesh, hand, int(seq.labels["grasp_frame"]))
+    after = _exact(out, hand)
+    assert np.mean(after[moved] < 0.005) > 0.9
+    # Frames before the grasp (object at rest) are not pulled in.
+    early = int(seq.labels["grasp_frame"]) // (2 * STRIDE)
+    assert np.allclose(after[:early], before[:early], atol=1e-4)
