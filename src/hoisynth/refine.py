@@ -17,8 +17,8 @@ resting on the table (a small model sometimes lets go while the object still dri
 Offsets are found in the object's frame on the object's signed-distance grid, rotated to the
 world, Gaussian-smoothed over time (``sigma`` frames) and applied in a few passes (smoothing
 spreads an isolated correction, so each pass re-measures), then one unsmoothed pass puts the
-small remaining corrections exactly in place. Pure translations move every vertex
-by the same vector, so one pass costs one batched hand forward and one grid query per hand.
+small remaining corrections exactly in place. Pure translations move every vertex by the same
+vector, so the hands are posed once and each pass costs one grid query per hand.
 """
 
 from __future__ import annotations
@@ -50,20 +50,23 @@ class RefineConfig:
         settle_after_release: after the last frame a hand touches the object, keep the object
             where it was let go, on the table (it does not move by itself).
         grid_resolution: cells along the longest side of the object's SDF grid.
+        vertex_stride: use every n-th hand vertex, for speed (the contact count is asked of the
+            subsample, so the whole mesh has at least as many touching vertices).
     """
 
     max_depth: float = 0.002
     contact_gap: float = 0.003
     contact_threshold: float = 0.005
     contact_vertices: int = 10
-    reach: float = 0.06
+    reach: float = 0.05
     lift: float = 0.005
     speed: float = 0.05
     angular_speed_deg: float = 30.0
     sigma: float = 1.5
-    passes: int = 4
+    passes: int = 3
     settle_after_release: bool = True
-    grid_resolution: int = 48
+    grid_resolution: int = 40
+    vertex_stride: int = 2
 
 
 def unsupported_frames(
@@ -78,7 +81,7 @@ def unsupported_frames(
     rot = seq.object_rotations()
     trans = np.asarray(seq.object_transl, np.float64)
     verts = np.asarray(seq.object_vertices, np.float64)
-    lowest = np.einsum("tij,vj->tvi", rot, verts)[..., 2].min(axis=1) + trans[:, 2]
+    lowest = (verts @ rot[:, 2, :].T).min(axis=0) + trans[:, 2]  # z of R_t v, per frame
     need = lowest > lift
     if seq.num_frames >= 3:
         vel = np.gradient(trans, axis=0) * seq.fps
@@ -129,18 +132,22 @@ def refine_contacts(
     moved = _moved_frames(seq, cfg)
     moved[: max(int(grasp_frame), 0)] = False
     offsets = {s: np.zeros((seq.num_frames, 3)) for s in sides}
+    # One forward pass: a change of translation moves every vertex by the same vector.
+    outputs = seq.hand_outputs(hand_model)
+    stride = max(int(cfg.vertex_stride), 1)
+    base = {s: outputs[s].vertices.detach().double().numpy()[:, ::stride] for s in sides}
+    # Ask the subsample for the full count: then the whole mesh surely has it.
+    needed = max(int(cfg.contact_vertices), 1)
     passes = max(int(cfg.passes), 1)
     for k_pass in range(passes + 1):
         # The last pass is not smoothed: it puts the remaining corrections exactly in place
         # (small, as the smoothed passes did most of the work).
         smooth = cfg.sigma > 0 and k_pass < passes
-        current = _with_offsets(seq, offsets)
-        outputs = current.hand_outputs(hand_model)
         step = {s: np.zeros((seq.num_frames, 3)) for s in sides}
         closest = {}
         for side in sides:
-            verts = outputs[side].vertices.detach().double().numpy()  # (T, V, 3) world
-            local = np.einsum("tji,tvj->tvi", rot, verts - trans[:, None])
+            verts = base[side] + offsets[side][:, None]  # (T, V, 3) world
+            local = np.matmul(verts - trans[:, None], rot)  # R_t^T (v - t_t), row vectors
             pts = torch.as_tensor(local, dtype=torch.float32)
             with torch.no_grad():
                 dist = sdf.query(pts).double().numpy()  # (T, V)
@@ -148,7 +155,7 @@ def refine_contacts(
             deep = dist.argmin(axis=1)  # the deepest (or closest) vertex of each frame
             dmin = dist[t_idx, deep]
             # "Touching" means a patch, not one vertex: the k-th closest vertex's distance.
-            k = min(cfg.contact_vertices, dist.shape[1]) - 1
+            k = min(needed, dist.shape[1]) - 1
             dk = np.partition(np.abs(dist), k, axis=1)[:, k]
             normal = sdf.gradient(pts[t_idx, deep]).detach().double().numpy()  # (T, 3)
             normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-9)
@@ -177,40 +184,43 @@ def refine_contacts(
             break
     out = _with_offsets(seq, offsets)
     if cfg.settle_after_release:
-        out = _settle_after_release(out, hand_model, sdf, int(grasp_frame), cfg)
+        verts = {s: base[s] + offsets[s][:, None] for s in sides}
+        out = _settle_after_release(out, verts, sdf, int(grasp_frame), cfg, needed)
     return out
 
 
 def _contact_frames(
     seq: HOISequence,
-    hand_model,  # noqa: ANN001
+    hand_verts: dict[str, np.ndarray],
     sdf,  # noqa: ANN001
     cfg: RefineConfig,
+    needed: int,
 ) -> np.ndarray:
-    """(T,) bool: some hand touches the object (``contact_vertices`` within the threshold)."""
+    """(T,) bool: some hand (world vertices (T, V, 3) per side) touches the object
+    (``contact_vertices`` within the threshold)."""
     rot = seq.object_rotations()
     trans = np.asarray(seq.object_transl, np.float64)
     touch = np.zeros(seq.num_frames, bool)
-    for hand_out in seq.hand_outputs(hand_model).values():
-        verts = hand_out.vertices.detach().double().numpy()
-        local = np.einsum("tji,tvj->tvi", rot, verts - trans[:, None])
+    for verts in hand_verts.values():
+        local = np.matmul(verts - trans[:, None], rot)
         with torch.no_grad():
             dist = sdf.query(torch.as_tensor(local, dtype=torch.float32)).double().numpy()
-        touch |= (np.abs(dist) < cfg.contact_threshold).sum(axis=1) >= cfg.contact_vertices
+        touch |= (np.abs(dist) < cfg.contact_threshold).sum(axis=1) >= needed
     return touch
 
 
 def _settle_after_release(
     seq: HOISequence,
-    hand_model,  # noqa: ANN001
+    hand_verts: dict[str, np.ndarray],
     sdf,  # noqa: ANN001
     grasp_frame: int,
     cfg: RefineConfig,
+    needed: int,
 ) -> HOISequence:
     """After the last frame a hand touches the object, the object stays where it was let go
     (a released object does not go on moving by itself); let go higher than ``lift`` above
     the table, it drops onto it."""
-    touch = _contact_frames(seq, hand_model, sdf, cfg)
+    touch = _contact_frames(seq, hand_verts, sdf, cfg, needed)
     touching = np.nonzero(touch[grasp_frame:])[0]
     if touching.size == 0:
         return seq
