@@ -75,6 +75,8 @@ class BenchmarkModel:
         checkpoint: model folder or ``"default"``.
         grasp_guidance: steer the grasping stage toward the item's ground-truth grasp.
         sampler, steps: sampling settings (None: the model's defaults).
+        refine: apply the contact refinement (:mod:`hoisynth.refine`); ``raw`` in a spec
+            turns it off to score the network's own output.
     """
 
     name: str
@@ -82,10 +84,11 @@ class BenchmarkModel:
     grasp_guidance: bool = False
     sampler: str | None = None
     steps: int | None = None
+    refine: bool = True
 
     @classmethod
     def parse(cls, spec: str) -> BenchmarkModel:
-        """``NAME=PATH`` with optional ``,guided``, ``,sampler=S``, ``,steps=K`` suffixes."""
+        """``NAME=PATH`` with optional ``,guided``, ``,raw``, ``,sampler=S``, ``,steps=K``."""
         if "=" not in spec:
             raise EvaluationError(
                 f"model spec {spec!r} is not NAME=PATH; write e.g. 'FlowHOI=runs/flowhoi'"
@@ -97,13 +100,15 @@ class BenchmarkModel:
             key, _, value = opt.partition("=")
             if key == "guided":
                 kwargs["grasp_guidance"] = True
+            elif key == "raw":
+                kwargs["refine"] = False
             elif key == "sampler" and value:
                 kwargs["sampler"] = value
             elif key == "steps" and value.isdigit():
                 kwargs["steps"] = int(value)
             else:
                 raise EvaluationError(
-                    f"unknown option {opt!r} in model spec {spec!r}; use guided, sampler=S, steps=K"
+                    f"unknown option {opt!r} in model spec {spec!r}; use guided, raw, sampler=S, steps=K"
                 )
         if not name.strip() or not path.strip():
             raise EvaluationError(f"model spec {spec!r} needs a name and a path: NAME=PATH")
@@ -240,7 +245,9 @@ def run_benchmark(
 
     for model in models:
         pipe = HOIPipeline.from_pretrained(model.checkpoint, hand_model=OpenHand())
-        gen_cfg = GenerationConfig(sampler=model.sampler, steps=model.steps)
+        gen_cfg = GenerationConfig(
+            sampler=model.sampler, steps=model.steps, refine_contacts=model.refine
+        )
         rep_rows: list[dict[str, Summary]] = []
         rep_feats: list[dict[str, float]] = []
         records: list[dict[str, Any]] = []
