@@ -544,8 +544,17 @@ class ObjectMesh:
         return w.reshape(batch)
 
     def contains(self, q: Any) -> np.ndarray:
-        """(...,) bool: True for query points strictly inside the object (winding number > 0.5)."""
-        return self.winding_number(q) > 0.5
+        """(...,) bool: True for query points strictly inside the object (winding number > 0.5).
+
+        Points outside the mesh's bounding box are outside without asking the winding number
+        (most of a padded SDF grid, so its build is several times faster)."""
+        pts, batch = _as_points(q)
+        lo, hi = self.bounds
+        box = np.all((pts >= lo) & (pts <= hi), axis=1)
+        inside = np.zeros(len(pts), bool)
+        if box.any():
+            inside[box] = self.winding_number(pts[box]) > 0.5
+        return inside.reshape(batch)
 
     def signed_distance(self, q: Any) -> np.ndarray:
         """(...,) signed distance in metres: NEGATIVE INSIDE, positive outside."""
