@@ -146,6 +146,9 @@ def bench_generate(
     checkpoint: Annotated[str, typer.Option(help="Model folder or 'default'.")] = "default",
     repeats: Annotated[int, typer.Option(help="Timed generations after the first.")] = 3,
     steps: Annotated[int | None, typer.Option(help="Sampling steps per stage.")] = None,
+    no_refine: Annotated[
+        bool, typer.Option(help="Time it without the contact refinement.")
+    ] = False,
 ) -> None:
     """End-to-end time of one sequence: model and text-encoder load, then generation."""
     import time
@@ -159,7 +162,7 @@ def bench_generate(
     t2 = time.perf_counter()
     from hoisynth.pipeline import GenerationConfig
 
-    config = GenerationConfig(steps=steps)
+    config = GenerationConfig(steps=steps, refine_contacts=not no_refine)
     pipe.generate(text, object_, 1, 0, config)
     t3 = time.perf_counter()
     times = []
