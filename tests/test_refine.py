@@ -94,3 +94,38 @@ def test_hovering_hand_is_pulled_onto_the_moving_object(held_sequence) -> None:
     # Frames before the grasp (object at rest) are not pulled in.
     early = int(seq.labels["grasp_frame"]) // (2 * STRIDE)
     assert np.allclose(after[:early], before[:early], atol=1e-4)
+
+
+def test_object_let_go_in_the_air_is_carried_down_and_stays(held_sequence) -> None:
+    """Hands that leave while the object is up: afterwards the object is held whenever it is
+    off the table or moving, and ends resting on the table."""
+    from hoisynth.eval.text_following import held_while_moved
+    from hoisynth.refine import unsupported_frames
+
+    seq = held_sequence
+    hand = OpenHand(flat_hand_mean=True)
+    mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+    cfg = RefineConfig()
+    rot = seq.object_rotations()
+    lowest = (np.asarray(seq.object_vertices) @ rot[:, 2, :].T).min(0) + seq.object_transl[:, 2]
+    # A frame of the manipulation with the object in the air, early enough to carry it down.
+    room = (seq.num_frames - 10 - np.arange(seq.num_frames)) * cfg.carry_speed / seq.fps
+    ok = unsupported_frames(seq) & (lowest > 0.01) & (lowest < room)
+    ok[: int(seq.labels["grasp_frame"]) + 5] = False
+    assert ok.any()
+    cut = int(np.nonzero(ok)[0][0])
+    hands = {}
+    for side, track in seq.hands.items():
+        tr = np.asarray(track.transl, np.float64).copy()
+        tr[cut:] += [0.0, -0.25, 0.2]  # both hands leave at once
+        hands[side] = HandTrack(track.global_orient, track.hand_pose, tr.astype(np.float32),
+                                track.betas, track.scale, track.present)  # fmt: skip
+    dropped = replace(seq, hands=hands)
+    out = refine_contacts(dropped, mesh, hand, int(seq.labels["grasp_frame"]))
+    dist = {}
+    from hoisynth.data.stats import hand_object_distances
+
+    dist = hand_object_distances(out, hand, np.arange(out.num_frames))
+    contact = np.any(np.stack([(np.abs(d) < 0.005).sum(1) >= 10 for d in dist.values()]), 0)
+    assert held_while_moved(out, contact)
+    assert not unsupported_frames(out)[-5:].any()  # resting at the end

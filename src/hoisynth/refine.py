@@ -12,7 +12,8 @@ hand's translation (never its pose or the object) by a smooth per-frame offset s
   left alone, as the motion is then not a grasp that a nudge could fix.
 
 Finally, after the last frame a hand touches the object, the object stays where it was let go,
-resting on the table (a small model sometimes lets go while the object still drifts).
+and if that was in the air the hands that held it carry it down to the table first (a small
+model sometimes lets go while the object still drifts or hovers).
 
 Offsets are found in the object's frame on the object's signed-distance grid, rotated to the
 world, Gaussian-smoothed over time (``sigma`` frames) and applied in a few passes (smoothing
@@ -48,7 +49,9 @@ class RefineConfig:
         sigma: Gaussian smoothing of the offsets over time (frames).
         passes: measure-correct-smooth passes (then one unsmoothed pass).
         settle_after_release: after the last frame a hand touches the object, keep the object
-            where it was let go, on the table (it does not move by itself).
+            where it was let go (it does not move by itself); let go in the air, it is carried
+            down to the table by the hands that held it (``carry_speed`` m/s), which then return
+            to their own motion over ``blend_frames`` frames.
         grid_resolution: cells along the longest side of the object's SDF grid.
         vertex_stride: use every n-th hand vertex, for speed (the contact count is asked of the
             subsample, so the whole mesh has at least as many touching vertices).
@@ -65,6 +68,8 @@ class RefineConfig:
     sigma: float = 1.5
     passes: int = 3
     settle_after_release: bool = True
+    carry_speed: float = 0.08
+    blend_frames: int = 8
     grid_resolution: int = 40
     vertex_stride: int = 2
 
@@ -195,17 +200,17 @@ def _contact_frames(
     sdf,  # noqa: ANN001
     cfg: RefineConfig,
     needed: int,
-) -> np.ndarray:
-    """(T,) bool: some hand (world vertices (T, V, 3) per side) touches the object
-    (``contact_vertices`` within the threshold)."""
+) -> dict[str, np.ndarray]:
+    """side -> (T,) bool: the hand (world vertices (T, V, 3) per side) touches the object
+    (``needed`` vertices within the threshold)."""
     rot = seq.object_rotations()
     trans = np.asarray(seq.object_transl, np.float64)
-    touch = np.zeros(seq.num_frames, bool)
-    for verts in hand_verts.values():
+    touch = {}
+    for side, verts in hand_verts.items():
         local = np.matmul(verts - trans[:, None], rot)
         with torch.no_grad():
             dist = sdf.query(torch.as_tensor(local, dtype=torch.float32)).double().numpy()
-        touch |= (np.abs(dist) < cfg.contact_threshold).sum(axis=1) >= needed
+        touch[side] = (np.abs(dist) < cfg.contact_threshold).sum(axis=1) >= needed
     return touch
 
 
@@ -217,15 +222,20 @@ def _settle_after_release(
     cfg: RefineConfig,
     needed: int,
 ) -> HOISequence:
-    """After the last frame a hand touches the object, the object stays where it was let go
-    (a released object does not go on moving by itself); let go higher than ``lift`` above
-    the table, it drops onto it."""
-    touch = _contact_frames(seq, hand_verts, sdf, cfg, needed)
+    """After the last frame a hand touches the object, the object stays where it was let go (a
+    released object does not go on moving by itself). Let go higher than ``lift`` above the
+    table, the hands that held it carry it down first (at ``carry_speed``, keeping their pose
+    relative to it), then return to their own motion over ``blend_frames``."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    touch_by = _contact_frames(seq, hand_verts, sdf, cfg, needed)
+    touch = np.any(np.stack(list(touch_by.values())), axis=0)
     touching = np.nonzero(touch[grasp_frame:])[0]
     if touching.size == 0:
         return seq
     last = grasp_frame + int(touching[-1])
-    if last >= seq.num_frames - 1 or not unsupported_frames(seq)[last + 1 :].any():
+    n = seq.num_frames
+    if last >= n - 1 or not unsupported_frames(seq)[last + 1 :].any():
         return seq
     transl = np.asarray(seq.object_transl, np.float64).copy()
     orient = np.asarray(seq.object_orient, np.float64).copy()
@@ -233,10 +243,39 @@ def _settle_after_release(
     orient[last + 1 :] = orient[last]
     rot = seq.object_rotations()[last]
     lowest = (np.asarray(seq.object_vertices, np.float64) @ rot.T)[:, 2].min() + transl[last, 2]
-    if lowest > cfg.lift:  # let go in the air: it falls onto the table (a short, real drop)
-        transl[last + 1 :, 2] -= lowest
+    hands = dict(seq.hands)
+    if lowest > cfg.lift:
+        per_frame = cfg.carry_speed / seq.fps
+        steps = max(int(np.ceil(lowest / per_frame)), 1)
+        after = np.arange(last + 1, n)
+        drop = lowest * np.clip((after - last) / steps, 0.0, 1.0)  # (n - last - 1,)
+        transl[last + 1 :, 2] -= drop
+        end = min(last + steps, n - 1)
+        for side, held in touch_by.items():
+            if not held[last]:
+                continue
+            track = seq.hands[side]
+            go = np.asarray(track.global_orient, np.float64).copy()
+            hp = np.asarray(track.hand_pose, np.float64).copy()
+            tr = np.asarray(track.transl, np.float64).copy()
+            carry = slice(last + 1, end + 1)
+            go[carry], hp[carry], tr[carry] = go[last], hp[last], tr[last]
+            tr[carry, 2] -= drop[: end - last]
+            for j, t in enumerate(range(end + 1, min(end + 1 + cfg.blend_frames, n))):
+                w = (j + 1) / (cfg.blend_frames + 1)
+                key = Rotation.from_rotvec(np.stack([go[end], track.global_orient[t]]))
+                go[t] = Slerp([0.0, 1.0], key)(w).as_rotvec()
+                hp[t] = (1 - w) * hp[end] + w * track.hand_pose[t]
+                tr[t] = (1 - w) * tr[end] + w * track.transl[t]
+            hands[side] = HandTrack(
+                go.astype(np.float32), hp.astype(np.float32), tr.astype(np.float32),
+                track.betas, track.scale, track.present,
+            )  # fmt: skip
     return replace(
-        seq, object_transl=transl.astype(np.float32), object_orient=orient.astype(np.float32)
+        seq,
+        object_transl=transl.astype(np.float32),
+        object_orient=orient.astype(np.float32),
+        hands=hands,
     )
 
 
