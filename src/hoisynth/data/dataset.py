@@ -5,8 +5,8 @@ prepared GRAB) into one cache file per feature variant, computed once:
 
 - ``features/<variant>.npz``: per sequence its (T, D) features (all blocks, see
   :mod:`hoisynth.data.features`), grasp frame, split, texts, object name;
-- ``features/<variant>_stats.npz``: per-stage normalisation statistics (mean, std over real
-  frames of the training split);
+- ``features/<variant>_<stage><frames>_stats.npz``: per-stage, per-window-length normalisation
+  statistics (mean, std over real frames of the training split);
 - ``features/bps.npz``: the BPS basis and per-object BPS codes;
 - ``features/text_<encoder>.npz``: text embeddings (pooled + packed float16 tokens).
 
@@ -281,7 +281,10 @@ class HOIStageDataset(Dataset):
             if stage.stage == "grasp"
             else np.arange(self.feature_config.dim)
         )
-        stats_path = directory / "features" / f"{stage.variant}_{stage.stage}_stats.npz"
+        # Keyed by the window length too: statistics over 16-frame windows differ from 50-frame ones.
+        stats_path = (
+            directory / "features" / f"{stage.variant}_{stage.stage}{stage.length}_stats.npz"
+        )
         if stats_path.is_file():
             with np.load(stats_path) as z:
                 self.mean, self.std = z["mean"], z["std"]
