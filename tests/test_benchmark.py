@@ -136,3 +136,22 @@ def test_parallel_evaluation_matches_serial(tiny_dataset) -> None:
     assert [e.name for e in parallel] == names
     for a, b in zip(serial, parallel, strict=True):
         assert a.values() == pytest.approx(b.values(), nan_ok=True)
+
+
+def test_benchmark_cli_writes_the_table(tiny_dataset, tiny_model, tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from hoisynth.cli import app
+
+    out = tmp_path / "bench" / "table"
+    args = ["benchmark", "--data", str(tiny_dataset), "--checkpoint", str(tiny_model),
+            "--split", "train", "--items", "2", "--reference-items", "4", "--frame-stride", "10",
+            "--out", str(out)]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    text = (tmp_path / "bench" / "table.md").read_text()
+    assert "| ground truth |" in text and f"| {tiny_model.name} |" in text
+    assert "Command: `hoisynth" in text
+    bad = CliRunner().invoke(app, [*args[:-2], "--out", str(tmp_path / "b2"), "--model", "oops"])
+    assert bad.exit_code != 0 and "NAME=PATH" in bad.output
+    assert not (tmp_path / "b2.md").exists()

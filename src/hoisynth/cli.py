@@ -127,11 +127,45 @@ def bench_sampling(
 def bench_eval(
     frames: Annotated[int, typer.Option(help="Frames of the test sequence.")] = 200,
     pitch: Annotated[float, typer.Option(help="Voxel pitch of IV in metres.")] = 0.005,
+    data: Annotated[
+        Path | None,
+        typer.Option(help="Also time the per-sequence metrics of a whole dataset split."),
+    ] = None,
+    split: Annotated[str, typer.Option(help="Split of --data.")] = "test",
+    workers: Annotated[int, typer.Option(help="Processes for --data.")] = 1,
 ) -> None:
-    """Seconds per sequence of the physical metrics on every frame (two hands)."""
+    """Seconds per sequence of the physical metrics on every frame (two hands); with --data,
+    the physical + motion metrics of every sequence of a split (the benchmark's evaluation)."""
+    import time
+
     from hoisynth.eval import benchmark_physical
 
     typer.echo(benchmark_physical(num_frames=frames, pitch_m=pitch).summary())
+    if data is None:
+        return
+    import json
+
+    from hoisynth.data.sequence import HOISequence
+    from hoisynth.eval.benchmark import evaluate_all
+    from hoisynth.eval.physical import PhysicalConfig
+    from hoisynth.eval.report import EvalConfig
+
+    index = data / "index.json"
+    if not index.is_file():
+        raise HoisynthError(f"{data} has no index.json; pass a dataset folder")
+    records = [r for r in json.loads(index.read_text())["sequences"] if r["split"] == split]
+    if not records:
+        raise HoisynthError(f"{data} has no '{split}' sequences; pick another --split")
+    t0 = time.perf_counter()
+    seqs = [HOISequence.load(data / r["file"]) for r in records]
+    cfg = EvalConfig(physical=PhysicalConfig(pitch_m=pitch))
+    evaluate_all(seqs, [r["file"] for r in records], cfg, workers, f"eval {split}")
+    total = time.perf_counter() - t0
+    frames_total = sum(s.num_frames for s in seqs)
+    typer.echo(
+        f"{split} split of {data}: {len(seqs)} sequences ({frames_total} frames, every frame) in "
+        f"{total:.1f} s with {workers} worker(s): {total / len(seqs):.3f} s per sequence"
+    )
 
 
 @bench_app.command("generate")
@@ -360,8 +394,12 @@ def benchmark(
     model: Annotated[
         list[str] | None,
         typer.Option(
-            help="Row NAME=PATH[,guided][,sampler=S][,steps=K]; repeat it (default: default=default)."
+            help="Row NAME=PATH[,guided][,raw][,sampler=S][,steps=K]; repeat it (default: default=default)."
         ),
+    ] = None,
+    checkpoint: Annotated[
+        list[str] | None,
+        typer.Option(help="A model folder (or 'default') as a row named after it; repeatable."),
     ] = None,
     split: Annotated[str, typer.Option(help="Dataset split of the items.")] = "test",
     items: Annotated[int | None, typer.Option(help="At most this many items (seeded).")] = None,
@@ -390,7 +428,10 @@ def benchmark(
     from hoisynth.eval.physical import PhysicalConfig
     from hoisynth.eval.report import EvalConfig
 
-    models = [BenchmarkModel.parse(m) for m in (model or ["default=default"])]
+    models = [BenchmarkModel.parse(m) for m in model or []]
+    models += [BenchmarkModel(Path(c).name or str(c), str(c)) for c in checkpoint or []]
+    if not models:
+        models = [BenchmarkModel("default", "default")]
     cfg = BenchmarkConfig(
         split=split,
         max_items=items,
