@@ -84,6 +84,7 @@ def test_benchmark_table_ground_truth_scores_what_it_should(
     cfg = BenchmarkConfig(
         split="train",
         max_items=3,
+        repetitions=2,
         reference_items=6,
         eval=EvalConfig(physical=PhysicalConfig(frame_stride=10)),
         feature_repetitions=2,
@@ -101,6 +102,8 @@ def test_benchmark_table_ground_truth_scores_what_it_should(
         assert np.isfinite(row["fid"].mean) and row["fid"].mean >= 0, name
         assert 0.0 <= row["ar"].mean <= 1.0
     assert report.rows["two-stage"]["seconds"].mean > 0
+    # Two repetitions: model cells are means over repetitions with an interval (n = 2).
+    assert report.rows["single"]["fid"].n == 2 and report.rows["single"]["cr"].n == 2
     assert report.metadata["items"] == 3
     paths = save_benchmark(report, tmp_path / "table", command="hoisynth benchmark ...")
     md = paths[0].read_text()
