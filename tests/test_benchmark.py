@@ -50,7 +50,8 @@ def test_single_stage_model_loads_and_generates(single_stage_model) -> None:
 def test_model_spec_parsing() -> None:
     from hoisynth.eval.benchmark import BenchmarkModel
 
-    m = BenchmarkModel.parse("DiffH2O=runs/d,guided,sampler=ddim,steps=50,raw")
+    m = BenchmarkModel.parse("DiffH2O=runs/d,guided,sampler=ddim,steps=50,raw,cfg=4")
+    assert m.guidance_scale == 4.0
     assert m.refine is False
     assert (m.name, m.checkpoint, m.grasp_guidance, m.sampler, m.steps) == (
         "DiffH2O",

@@ -75,6 +75,7 @@ class BenchmarkModel:
         checkpoint: model folder or ``"default"``.
         grasp_guidance: steer the grasping stage toward the item's ground-truth grasp.
         sampler, steps: sampling settings (None: the model's defaults).
+        guidance_scale: classifier-free guidance scale.
         refine: apply the contact refinement (:mod:`hoisynth.refine`); ``raw`` in a spec
             turns it off to score the network's own output.
     """
@@ -85,10 +86,12 @@ class BenchmarkModel:
     sampler: str | None = None
     steps: int | None = None
     refine: bool = True
+    guidance_scale: float = 2.5
 
     @classmethod
     def parse(cls, spec: str) -> BenchmarkModel:
-        """``NAME=PATH`` with optional ``,guided``, ``,raw``, ``,sampler=S``, ``,steps=K``."""
+        """``NAME=PATH`` with optional ``,guided``, ``,raw``, ``,sampler=S``, ``,steps=K``,
+        ``,cfg=G`` (classifier-free guidance scale)."""
         if "=" not in spec:
             raise EvaluationError(
                 f"model spec {spec!r} is not NAME=PATH; write e.g. 'FlowHOI=runs/flowhoi'"
@@ -106,9 +109,11 @@ class BenchmarkModel:
                 kwargs["sampler"] = value
             elif key == "steps" and value.isdigit():
                 kwargs["steps"] = int(value)
+            elif key == "cfg" and value.replace(".", "", 1).isdigit():
+                kwargs["guidance_scale"] = float(value)
             else:
                 raise EvaluationError(
-                    f"unknown option {opt!r} in model spec {spec!r}; use guided, raw, sampler=S, steps=K"
+                    f"unknown option {opt!r} in model spec {spec!r}; use guided, raw, sampler=S, steps=K, cfg=G"
                 )
         if not name.strip() or not path.strip():
             raise EvaluationError(f"model spec {spec!r} needs a name and a path: NAME=PATH")
@@ -246,7 +251,10 @@ def run_benchmark(
     for model in models:
         pipe = HOIPipeline.from_pretrained(model.checkpoint, hand_model=OpenHand())
         gen_cfg = GenerationConfig(
-            sampler=model.sampler, steps=model.steps, refine_contacts=model.refine
+            sampler=model.sampler,
+            steps=model.steps,
+            refine_contacts=model.refine,
+            guidance_scale=model.guidance_scale,
         )
         rep_rows: list[dict[str, Summary]] = []
         rep_feats: list[dict[str, float]] = []
