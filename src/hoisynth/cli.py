@@ -143,19 +143,12 @@ def bench_eval(
     typer.echo(benchmark_physical(num_frames=frames, pitch_m=pitch).summary())
     if data is None:
         return
-    import json
-
     from hoisynth.data.sequence import HOISequence
-    from hoisynth.eval.benchmark import evaluate_all
+    from hoisynth.eval.benchmark import evaluate_all, split_records
     from hoisynth.eval.physical import PhysicalConfig
     from hoisynth.eval.report import EvalConfig
 
-    index = data / "index.json"
-    if not index.is_file():
-        raise HoisynthError(f"{data} has no index.json; pass a dataset folder")
-    records = [r for r in json.loads(index.read_text())["sequences"] if r["split"] == split]
-    if not records:
-        raise HoisynthError(f"{data} has no '{split}' sequences; pick another --split")
+    records = split_records(data, split)
     t0 = time.perf_counter()
     seqs = [HOISequence.load(data / r["file"]) for r in records]
     cfg = EvalConfig(physical=PhysicalConfig(pitch_m=pitch))

@@ -153,7 +153,8 @@ class BenchmarkConfig:
 DEFAULT_RECOGNIZER = Path(__file__).resolve().parents[1] / "assets" / "recognizers" / "hands_object"
 
 
-def _records(directory: Path, split: str) -> list[dict]:
+def split_records(directory: Path, split: str) -> list[dict]:
+    """The ``index.json`` records of one split of a dataset folder (clear error if none)."""
     index = directory / "index.json"
     if not index.is_file():
         raise EvaluationError(f"{directory} has no index.json; pass a dataset folder")
@@ -223,8 +224,8 @@ def run_benchmark(
     if len(set(names)) != len(names) or "ground truth" in names:
         raise EvaluationError(f"model names must be unique and not 'ground truth': {names}")
     directory = Path(dataset_dir)
-    items = _subset(_records(directory, cfg.split), cfg.max_items, cfg.seed)
-    refs = _subset(_records(directory, cfg.reference_split), cfg.reference_items, cfg.seed + 1)
+    items = _subset(split_records(directory, cfg.split), cfg.max_items, cfg.seed)
+    refs = _subset(split_records(directory, cfg.reference_split), cfg.reference_items, cfg.seed + 1)
     recognizer = load_recognizer(
         DEFAULT_RECOGNIZER if cfg.recognizer == "default" else cfg.recognizer
     )
