@@ -15,7 +15,7 @@ import pytest
 from hoisynth.data.sequence import HandTrack, HOISequence
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.hands.openhand import OpenHand
-from hoisynth.refine import RefineConfig, _moved_frames, refine_contacts
+from hoisynth.refine import RefineConfig, refine_contacts, unsupported_frames
 
 
 @pytest.fixture(scope="module")
@@ -26,9 +26,9 @@ def held_sequence(tiny_dataset):
     for rec in index:
         if rec["object"].startswith("cylinder"):
             seq = HOISequence.load(tiny_dataset / rec["file"])
-            if _moved_frames(seq, RefineConfig()).sum() > 10:
+            if unsupported_frames(seq).sum() > 10:
                 return seq
-    pytest.skip("tiny dataset has no cylinder sequence with a moving object")  # pragma: no cover
+    pytest.fail("the tiny dataset has no cylinder sequence with a moving object; check its config")
 
 
 STRIDE = 3  # exact distances on every third frame keep the test fast
@@ -85,7 +85,7 @@ def test_hovering_hand_is_pulled_onto_the_moving_object(held_sequence) -> None:
     hand = OpenHand(flat_hand_mean=True)
     mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
     hover = _shift(seq, 0.03)
-    moved = _moved_frames(seq, RefineConfig())[::STRIDE]
+    moved = unsupported_frames(seq)[::STRIDE]
     before = _exact(hover, hand)
     assert np.mean(before[moved] > 0.005) > 0.9  # floating object before
     out = refine_contacts(hover, mesh, hand, int(seq.labels["grasp_frame"]))
@@ -100,7 +100,6 @@ def test_object_let_go_in_the_air_is_carried_down_and_stays(held_sequence) -> No
     """Hands that leave while the object is up: afterwards the object is held whenever it is
     off the table or moving, and ends resting on the table."""
     from hoisynth.eval.text_following import held_while_moved
-    from hoisynth.refine import unsupported_frames
 
     seq = held_sequence
     hand = OpenHand(flat_hand_mean=True)

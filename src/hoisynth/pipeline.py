@@ -612,14 +612,10 @@ class HOIPipeline:
         seconds = time.perf_counter() - t0
         out = []
         sdf = None
-        if cfg.postprocess and cfg.refine_contacts:
-            from hoisynth.geometry.sdf_grid import SDFGrid
-            from hoisynth.refine import RefineConfig
+        if cfg.postprocess and cfg.refine_contacts:  # one grid for all samples
+            from hoisynth.refine import object_sdf
 
-            rc = RefineConfig()
-            sdf = SDFGrid.from_mesh(
-                res.mesh, resolution=rc.grid_resolution, padding=rc.reach + 0.01
-            )
+            sdf = object_sdf(res.mesh)
         for b in range(num_samples):
             seq = self._decode(
                 res.full[b].numpy(), res.mesh, check_prompt(text), res.grasp_frames, cfg, sdf

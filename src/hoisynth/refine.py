@@ -100,8 +100,13 @@ def unsupported_frames(
     return need
 
 
-def _moved_frames(seq: HOISequence, cfg: RefineConfig) -> np.ndarray:
-    return unsupported_frames(seq, cfg.lift, cfg.speed, cfg.angular_speed_deg)
+def object_sdf(mesh: ObjectMesh, config: RefineConfig | None = None):  # noqa: ANN201 - SDFGrid
+    """The signed-distance grid :func:`refine_contacts` works on (padding covers ``reach``);
+    build it once per object and pass it to every sequence of that object."""
+    from hoisynth.geometry.sdf_grid import SDFGrid
+
+    cfg = config or RefineConfig()
+    return SDFGrid.from_mesh(mesh, resolution=cfg.grid_resolution, padding=cfg.reach + 0.01)
 
 
 def refine_contacts(
@@ -124,17 +129,15 @@ def refine_contacts(
     """
     from scipy.ndimage import gaussian_filter1d
 
-    from hoisynth.geometry.sdf_grid import SDFGrid
-
     cfg = config or RefineConfig()
-    sides = [s for s in seq.present_sides]
+    sides = seq.present_sides
     if not sides:
         return seq
     if sdf is None:
-        sdf = SDFGrid.from_mesh(mesh, resolution=cfg.grid_resolution, padding=cfg.reach + 0.01)
+        sdf = object_sdf(mesh, cfg)
     rot = seq.object_rotations()  # (T, 3, 3) object -> world
     trans = np.asarray(seq.object_transl, np.float64)
-    moved = _moved_frames(seq, cfg)
+    moved = unsupported_frames(seq, cfg.lift, cfg.speed, cfg.angular_speed_deg)
     moved[: max(int(grasp_frame), 0)] = False
     offsets = {s: np.zeros((seq.num_frames, 3)) for s in sides}
     # One forward pass: a change of translation moves every vertex by the same vector.
@@ -235,7 +238,8 @@ def _settle_after_release(
         return seq
     last = grasp_frame + int(touching[-1])
     n = seq.num_frames
-    if last >= n - 1 or not unsupported_frames(seq)[last + 1 :].any():
+    need = unsupported_frames(seq, cfg.lift, cfg.speed, cfg.angular_speed_deg)
+    if last >= n - 1 or not need[last + 1 :].any():
         return seq
     transl = np.asarray(seq.object_transl, np.float64).copy()
     orient = np.asarray(seq.object_orient, np.float64).copy()

@@ -38,26 +38,16 @@ import numpy as np
 
 from hoisynth.errors import EvaluationError
 from hoisynth.eval.report import (
+    FEATURE_METRIC_KEYS,
     METRICS,
     EvalConfig,
     EvalReport,
-    MetricInfo,
     SequenceEvaluation,
     Summary,
     build_report,
     evaluate_sequence,
     summarize,
 )
-
-FEATURE_METRICS: dict[str, MetricInfo] = {
-    "ar": MetricInfo("AR", "ratio", "higher", "FlowHOI S8 / DiffH2O B.2 (recognizer top-1)"),
-    "fid": MetricInfo("FID", "feat^2", "lower", "DiffH2O B.2 (vs GT training motions)"),
-    "kid": MetricInfo("KID", "kernel", "lower", "Binkowski et al. 2018 (vs GT training motions)"),
-    "div": MetricInfo("DIV", "feat", "closer", "DiffH2O Eq. 7 (closer to GT is better)"),
-    "mm": MetricInfo("MM", "feat", "closer", "DiffH2O B.2 (closer to GT is better)"),
-    "seconds": MetricInfo("s/seq", "s", "lower", "ours (generation time per sequence)"),
-}
-METRICS.update(FEATURE_METRICS)
 
 #: Columns of the Markdown table (the CSV/JSON have every metric).
 TABLE_METRICS: tuple[str, ...] = (
@@ -194,7 +184,7 @@ def _feature_summary(
     emb, logits = embed_sequences(recognizer, seqs, hand_model)
     labels = class_indices(recognizer, actions)
     fm = feature_metrics(emb, logits, labels, ref_emb, cfg.feature_repetitions, cfg.seed)
-    values = {k: v for k, v in fm.as_dict().items() if k in FEATURE_METRICS}
+    values = {k: v for k, v in fm.as_dict().items() if k in FEATURE_METRIC_KEYS}
     return values, logits.argmax(axis=1), labels
 
 
@@ -246,7 +236,7 @@ def run_benchmark(
     rows["ground truth"] = gt_report.rows["ground truth"]
     per_seq["ground truth"] = gt_report.per_sequence["ground truth"]
     feats, pred, labels = _feature_summary(recognizer, gt, actions, ref_emb, cfg, hand)
-    rows["ground truth"].update({k: summarize([v]) for k, v in feats.items() if "_std" not in k})
+    rows["ground truth"].update({k: summarize([v]) for k, v in feats.items()})
     per_action["ground truth"] = _per_action(pred, labels, recognizer.classes)
 
     for model in models:
@@ -381,13 +371,12 @@ def _combine(rep_rows: list[dict[str, Summary]], rep_feats: list[dict[str, float
     """One row from R repetitions (see the module docstring for the intervals)."""
     if len(rep_rows) == 1:
         row = dict(rep_rows[0])
-        row.update({k: summarize([v]) for k, v in rep_feats[0].items() if "_std" not in k})
+        row.update({k: summarize([v]) for k, v in rep_feats[0].items()})
         return row
     keys = dict.fromkeys(k for r in rep_rows for k in r)
     row = {k: summarize([r[k].mean for r in rep_rows if k in r]) for k in keys}
     for k in rep_feats[0]:
-        if "_std" not in k:
-            row[k] = summarize([f[k] for f in rep_feats])
+        row[k] = summarize([f[k] for f in rep_feats])
     return row
 
 

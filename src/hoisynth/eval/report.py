@@ -97,7 +97,17 @@ METRICS: dict[str, MetricInfo] = {
     "hand_left": MetricInfo("Hand L", "ratio", "higher", "DiffH2O Table 5"),
     "hand_both": MetricInfo("Hand both", "ratio", "higher", "DiffH2O Table 5"),
     "hand_total": MetricInfo("Hand total", "ratio", "higher", "DiffH2O Table 5"),
+    # feature metrics and timing of the benchmark (hoisynth.eval.benchmark)
+    "ar": MetricInfo("AR", "ratio", "higher", "FlowHOI S8 / DiffH2O B.2 (recognizer top-1)"),
+    "fid": MetricInfo("FID", "feat^2", "lower", "DiffH2O B.2 (vs GT training motions)"),
+    "kid": MetricInfo("KID", "kernel", "lower", "Binkowski et al. 2018 (vs GT training motions)"),
+    "div": MetricInfo("DIV", "feat", "closer", "DiffH2O Eq. 7 (closer to GT is better)"),
+    "mm": MetricInfo("MM", "feat", "closer", "DiffH2O B.2 (closer to GT is better)"),
+    "seconds": MetricInfo("s/seq", "s", "lower", "ours (generation time per sequence)"),
 }
+
+#: The metrics computed on action-recognizer embeddings (:mod:`hoisynth.eval.feature_metrics`).
+FEATURE_METRIC_KEYS: tuple[str, ...] = ("ar", "fid", "kid", "div", "mm")
 
 
 # ----------------------------------------------------------------------------------------------
