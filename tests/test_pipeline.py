@@ -209,3 +209,16 @@ def test_grasp_reference_from_sequence_is_the_grasp_in_the_object_frame(tiny_dat
             side=side,
         )
         assert np.abs(out.joints[0].double().numpy() - expected).max() < 1e-4
+
+
+def test_sampling_only_the_real_frames_gives_the_padded_windows_result(pipe, monkeypatch) -> None:
+    import hoisynth.pipeline as pipeline_mod
+
+    assert getattr(pipe.full.net, "padding_free", False)  # a DiT: attention masks the padding
+    cfg = GenerationConfig(steps=4, num_frames=60, grasp_frames=20)
+    text = "The person lifts the glass with their left hand."
+    short = pipe.generate_features(text, "glass_medium", 2, 7, cfg)
+    monkeypatch.setattr(pipeline_mod, "_window", lambda stage, length, real: length)
+    padded = pipe.generate_features(text, "glass_medium", 2, 7, cfg)
+    torch.testing.assert_close(short.grasp, padded.grasp, rtol=0, atol=1e-4)
+    torch.testing.assert_close(short.full, padded.full, rtol=0, atol=1e-4)

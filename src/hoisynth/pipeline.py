@@ -324,9 +324,19 @@ def _object_mesh(obj: ObjectMesh | str | Path) -> ObjectMesh:
     text = str(obj)
     if Path(text).suffix.lower() in (".obj", ".ply", ".stl", ".glb", ".gltf", ".off"):
         return ObjectMesh.load(text)
+    from hoisynth.data.builtin_meshes import load_builtin_mesh
+
+    shipped = load_builtin_mesh(text)  # no trimesh import for a built-in object
+    if shipped is not None:
+        return shipped
     from hoisynth.data.objects import builtin_object
 
     return builtin_object(text).to_object_mesh()
+
+
+def _window(stage: StageModel, length: int, real: int) -> int:
+    """Frames to sample of a ``length``-frame window with ``real`` real frames."""
+    return real if getattr(stage.net, "padding_free", False) else length
 
 
 def rest_on_table(mesh: ObjectMesh) -> ObjectMesh:
@@ -424,11 +434,20 @@ class HOIPipeline:
         return self._text_encoder
 
     # ------------------------------------------------------------------ conditions
-    def condition(self, text: str, mesh: ObjectMesh, num: int, frames: int, stage: StageModel):  # noqa: ANN201
+    def condition(  # noqa: ANN201 - Condition
+        self,
+        text: str,
+        mesh: ObjectMesh,
+        num: int,
+        frames: int,
+        stage: StageModel,
+        encoded: tuple[Any, torch.Tensor] | None = None,
+    ):
+        """The condition of ``num`` samples of ``frames`` frames; ``encoded`` is an earlier
+        ``(text embedding, object code)`` of the same text and mesh (both stages share it)."""
         from hoisynth.models.conditioning import Condition
 
-        emb = self.text_encoder.encode([text])
-        code = torch.as_tensor(self.bps.encode(mesh), dtype=torch.float32)[None]
+        emb, code = encoded if encoded is not None else self.encode_inputs(text, mesh)
         mask = torch.ones(num, frames, dtype=torch.bool)
         extra = None
         if stage.config.data.extra_dim:  # trained with the prompt code (data.options.text_codes)
@@ -443,6 +462,16 @@ class HOIPipeline:
             extra=extra,
             frame_mask=mask,
         )
+
+    def encode_inputs(self, text: str, mesh: ObjectMesh) -> tuple[Any, torch.Tensor]:
+        """(text embedding, (1, Do) object code) of a prompt and a mesh."""
+        from hoisynth.data.builtin_meshes import shipped_bps_code
+
+        emb = self.text_encoder.encode([text])
+        code = shipped_bps_code(mesh, self.bps)  # a built-in object's code is shipped
+        if code is None:
+            code = self.bps.encode(mesh)
+        return emb, torch.as_tensor(code, dtype=torch.float32)[None]
 
     def _grasp_target(
         self, reference: GraspReference, mesh: ObjectMesh
@@ -502,20 +531,25 @@ class HOIPipeline:
                 f"frames must satisfy 2 <= grasp_frames ({n_g}) <= {g_len} and grasp_frames < "
                 f"num_frames ({n}) <= {f_len}"
             )
+        encoded = self.encode_inputs(text, mesh)
+        # Windows actually sampled: just the real frames for networks whose real frames ignore
+        # the padding (same numbers as the padded window, ~25% less work).
+        f_win = _window(self.full, f_len, n)
         if self.grasp is None:  # single-stage model: the whole sequence in one pass
             if grasp_reference is not None:
                 raise PipelineError(
                     "grasp guidance needs a two-stage model; this one is single-stage"
                 )
-            cond_f = self.condition(text, mesh, num_samples, f_len, self.full)
+            cond_f = self.condition(text, mesh, num_samples, f_win, self.full, encoded)
             cond_f.frame_mask[:, n:] = False
-            full_raw = self._sample_stage(self.full, cond_f, f_len, cfg, gen, None)[:, :n]
+            full_raw = self._sample_stage(self.full, cond_f, f_len, cfg, gen, None, f_win)[:, :n]
             n_g = detect_grasp_frames(full_raw, self.codec.config, n_g)
             hands = torch.as_tensor(np.arange(self.codec.config.object_dim, self.codec.dim))
             grasp_raw = full_raw[:, :n_g, hands]
             return StageOutputs(grasp_raw.double(), full_raw.double(), mesh, n_g, "none")
         # ---- stage 1: grasping (hands only, window of g_len with n_g real frames)
-        cond_g = self.condition(text, mesh, num_samples, g_len, self.grasp)
+        g_win = _window(self.grasp, g_len, n_g)
+        cond_g = self.condition(text, mesh, num_samples, g_win, self.grasp, encoded)
         cond_g.frame_mask[:, n_g:] = False
         callback = None
         if grasp_reference is not None:
@@ -537,17 +571,18 @@ class HOIPipeline:
                 through_network=cfg.guidance_through_network,
                 weight="process",
             )
-        grasp_raw = self._sample_stage(self.grasp, cond_g, g_len, cfg, gen, callback)[:, :n_g]
+        grasp_raw = self._sample_stage(self.grasp, cond_g, g_len, cfg, gen, callback, g_win)
+        grasp_raw = grasp_raw[:, :n_g]
         # ---- stage 2: whole sequence with the grasp prefix known
         cols = torch.as_tensor(np.arange(self.codec.config.object_dim, self.codec.dim))
-        prefix = torch.zeros(num_samples, f_len, self.codec.dim)
+        prefix = torch.zeros(num_samples, f_win, self.codec.dim)
         prefix[:, :n_g, cols] = grasp_raw
         sl = self.codec.config.slices()
         prefix[:, :n_g, sl["object.rot6d"]] = torch.tensor(
             [1.0, 0, 0, 0, 1.0, 0]
         )  # static, upright
         values = self.full.normalize(prefix)
-        known = torch.zeros(num_samples, f_len, self.codec.dim, dtype=torch.bool)
+        known = torch.zeros(num_samples, f_win, self.codec.dim, dtype=torch.bool)
         known[:, :n_g] = True
         join = cfg.join
         if join == "auto":
@@ -562,9 +597,10 @@ class HOIPipeline:
             )
         else:
             raise PipelineError(f"unknown join {cfg.join!r}; use auto, impute or inpaint")
-        cond_f = self.condition(text, mesh, num_samples, f_len, self.full)
+        cond_f = self.condition(text, mesh, num_samples, f_win, self.full, encoded)
         cond_f.frame_mask[:, n:] = False
-        full_raw = self._sample_stage(self.full, cond_f, f_len, cfg, gen, callback2)[:, :n]
+        full_raw = self._sample_stage(self.full, cond_f, f_len, cfg, gen, callback2, f_win)
+        full_raw = full_raw[:, :n]
         if join == "impute":  # the prefix is exactly the grasp stage's output
             full_raw[:, :n_g] = prefix[:, :n_g]
         return StageOutputs(grasp_raw.double(), full_raw.double(), mesh, n_g, join)
@@ -577,22 +613,31 @@ class HOIPipeline:
         cfg: GenerationConfig,
         gen: torch.Generator,
         callback,  # noqa: ANN001
+        window: int | None = None,
     ) -> torch.Tensor:
-        """De-normalised samples (B, length, D) of one stage model."""
+        """De-normalised samples (B, window, D) of one stage model whose training window is
+        ``length`` frames; only the first ``window`` (default ``length``) frames are sampled."""
         from hoisynth.generative import sampling as gs
+        from hoisynth.generative._common import randn
 
         num = cond.frame_mask.shape[0]
+        window = length if window is None else window
+        # The noise of the whole training window, cut: a seed gives the same motion whether or
+        # not the padding is sampled.
+        dim = stage.mean.numel()
+        x_init = randn((num, length, dim), torch.empty(0), gen)[:, :window]
         with torch.no_grad() if callback is None else torch.enable_grad():
             x = gs.sample(
                 stage.process,
                 stage.net,
-                (num, length, stage.mean.numel()),
+                (num, window, dim),
                 cond,
                 sampler=stage.sampler_for(cfg.sampler),
                 steps=stage.steps_for(cfg.steps),
                 guidance_scale=cfg.guidance_scale,
                 generator=gen,
                 callback=callback,
+                x_init=x_init,
             ).detach()
         return stage.denormalize(x)
 
@@ -696,9 +741,8 @@ def postprocess(
 ) -> HOISequence:
     """Light clean-up: object exactly static until the grasp, never below the table, and
     Gaussian-smoothed translations (``sigma`` frames)."""
-    from scipy.ndimage import gaussian_filter1d
-
     from hoisynth.geometry.rotations import axis_angle_to_matrix
+    from hoisynth.geometry.smoothing import gaussian_smooth
 
     obj_t = np.asarray(seq.object_transl, np.float64).copy()
     obj_r = np.asarray(seq.object_orient, np.float64).copy()
@@ -707,7 +751,7 @@ def postprocess(
     obj_t[: grasp_frame + 1, 2] = 0.0
     if sigma > 0 and len(obj_t) > grasp_frame + 2:
         tail = slice(grasp_frame + 1, None)
-        obj_t[tail] = gaussian_filter1d(obj_t[tail], sigma, axis=0, mode="nearest")
+        obj_t[tail] = gaussian_smooth(obj_t[tail], sigma, axis=0)
     rot = axis_angle_to_matrix(torch.as_tensor(obj_r)).numpy()
     lowest = np.einsum("tij,vj->tvi", rot, mesh.vertices)[..., 2].min(axis=1) + obj_t[:, 2]
     obj_t[:, 2] -= np.minimum(lowest, 0.0)
@@ -715,7 +759,7 @@ def postprocess(
     for side, track in seq.hands.items():
         transl = np.asarray(track.transl, np.float64)
         if sigma > 0:
-            transl = gaussian_filter1d(transl, sigma, axis=0, mode="nearest")
+            transl = gaussian_smooth(transl, sigma, axis=0)
         hands[side] = HandTrack(
             track.global_orient,
             track.hand_pose,

@@ -81,7 +81,7 @@ def unsupported_frames(
     vertex more than ``lift`` above z = 0) or moving (faster than ``speed`` m/s or
     ``angular_speed_deg`` deg/s, central differences). An object resting on the table, wherever
     it was put down, needs no hand."""
-    from scipy.spatial.transform import Rotation
+    from hoisynth.geometry.rotations import geodesic_angle
 
     rot = seq.object_rotations()
     trans = np.asarray(seq.object_transl, np.float64)
@@ -90,9 +90,9 @@ def unsupported_frames(
     need = lowest > lift
     if seq.num_frames >= 3:
         vel = np.gradient(trans, axis=0) * seq.fps
-        rots = Rotation.from_matrix(rot)
+        r = torch.as_tensor(rot, dtype=torch.float64)
         ang = np.zeros(seq.num_frames)
-        step = (rots[1:] * rots[:-1].inv()).magnitude() * seq.fps  # rad/s between frames
+        step = geodesic_angle(r[:-1], r[1:]).numpy() * seq.fps  # rad/s between frames
         ang[1:] = np.maximum(ang[1:], step)
         ang[:-1] = np.maximum(ang[:-1], step)
         need |= np.linalg.norm(vel, axis=1) > speed
@@ -103,10 +103,19 @@ def unsupported_frames(
 def object_sdf(mesh: ObjectMesh, config: RefineConfig | None = None):  # noqa: ANN201 - SDFGrid
     """The signed-distance grid :func:`refine_contacts` works on (padding covers ``reach``);
     build it once per object and pass it to every sequence of that object."""
+    from hoisynth.data.builtin_meshes import shipped_sdf
     from hoisynth.geometry.sdf_grid import SDFGrid
 
     cfg = config or RefineConfig()
-    return SDFGrid.from_mesh(mesh, resolution=cfg.grid_resolution, padding=cfg.reach + 0.01)
+    shipped = shipped_sdf(mesh, cfg.grid_resolution, grid_padding(cfg))  # built-in objects
+    if shipped is not None:
+        return shipped
+    return SDFGrid.from_mesh(mesh, resolution=cfg.grid_resolution, padding=grid_padding(cfg))
+
+
+def grid_padding(config: RefineConfig) -> float:
+    """Margin (metres) of the refinement's SDF grid around the object: it covers ``reach``."""
+    return config.reach + 0.01
 
 
 def refine_contacts(
@@ -127,7 +136,7 @@ def refine_contacts(
         config: thresholds and smoothing.
         sdf: a prebuilt signed-distance grid of ``mesh`` (padding >= ``reach``), else built here.
     """
-    from scipy.ndimage import gaussian_filter1d
+    from hoisynth.geometry.smoothing import gaussian_smooth
 
     cfg = config or RefineConfig()
     sides = seq.present_sides
@@ -187,7 +196,7 @@ def refine_contacts(
                 changed = True
             offsets[side] = offsets[side] + step[side]
             if smooth:
-                offsets[side] = gaussian_filter1d(offsets[side], cfg.sigma, axis=0, mode="nearest")
+                offsets[side] = gaussian_smooth(offsets[side], cfg.sigma, axis=0)
         if not changed:
             break
     out = _with_offsets(seq, offsets)
@@ -229,7 +238,11 @@ def _settle_after_release(
     released object does not go on moving by itself). Let go higher than ``lift`` above the
     table, the hands that held it carry it down first (at ``carry_speed``, keeping their pose
     relative to it), then return to their own motion over ``blend_frames``."""
-    from scipy.spatial.transform import Rotation, Slerp
+    from hoisynth.geometry.rotations import (
+        axis_angle_to_quaternion,
+        quaternion_slerp,
+        quaternion_to_axis_angle,
+    )
 
     touch_by = _contact_frames(seq, hand_verts, sdf, cfg, needed)
     touch = np.any(np.stack(list(touch_by.values())), axis=0)
@@ -267,8 +280,12 @@ def _settle_after_release(
             tr[carry, 2] -= drop[: end - last]
             for j, t in enumerate(range(end + 1, min(end + 1 + cfg.blend_frames, n))):
                 w = (j + 1) / (cfg.blend_frames + 1)
-                key = Rotation.from_rotvec(np.stack([go[end], track.global_orient[t]]))
-                go[t] = Slerp([0.0, 1.0], key)(w).as_rotvec()
+                q0, q1 = axis_angle_to_quaternion(
+                    torch.as_tensor(
+                        np.stack([go[end], track.global_orient[t]]), dtype=torch.float64
+                    )
+                )
+                go[t] = quaternion_to_axis_angle(quaternion_slerp(q0, q1, w)).numpy()
                 hp[t] = (1 - w) * hp[end] + w * track.hand_pose[t]
                 tr[t] = (1 - w) * tr[end] + w * track.transl[t]
             hands[side] = HandTrack(

@@ -30,7 +30,6 @@ from typing import Any, Literal
 
 import numpy as np
 import safetensors.numpy
-from scipy.spatial import cKDTree
 
 from hoisynth._io import atomic_save_npz, atomic_write_bytes
 from hoisynth.errors import BasisFileError
@@ -157,6 +156,8 @@ class BPSBasis:
         if isinstance(obj, ObjectMesh):
             nearest, dist, _ = obj.closest_points(self.points)
         else:
+            from scipy.spatial import cKDTree  # here: scipy.spatial takes ~0.3 s to import
+
             cloud = _as_cloud(obj)
             dist, idx = cKDTree(cloud).query(self.points, k=1)
             nearest = cloud[idx]

@@ -19,18 +19,32 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import trimesh
 
 from hoisynth._io import atomic_write_bytes
 from hoisynth.errors import MeshError
 
-try:  # libigl is a declared dependency, but keep the library usable without it.
-    import igl as _igl
-except ImportError:  # pragma: no cover - exercised by monkeypatching in the tests
-    _igl = None
+if TYPE_CHECKING:  # imported where needed: trimesh and scipy take ~0.5 s to import
+    import trimesh
+
+#: The libigl module once imported, None without libigl (tests set None to use the fallback).
+#: Imported on the first query, not with this module: it costs ~0.15 s (it loads scipy.sparse),
+#: which a built-in object with shipped encodings never needs.
+_igl: Any = ...
+
+
+def _igl_module() -> Any:
+    global _igl
+    if _igl is ...:
+        try:  # libigl is a declared dependency, but keep the library usable without it.
+            import igl
+        except ImportError:  # pragma: no cover - exercised by monkeypatching in the tests
+            igl = None
+        _igl = igl
+    return _igl
+
 
 Units = Literal["auto", "m", "mm", "cm"]
 
@@ -50,7 +64,7 @@ QUERY_CHUNK = 1 << 18
 
 def backend_name() -> str:
     """Name of the backend used for distance queries: ``"libigl"`` or ``"trimesh"``."""
-    return "libigl" if _igl is not None else "trimesh"
+    return "libigl" if _igl_module() is not None else "trimesh"
 
 
 class _IglBackend:
@@ -59,9 +73,10 @@ class _IglBackend:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
         self._v = vertices
         self._f = faces
-        self._tree = _igl.AABB()
+        igl = _igl_module()
+        self._tree = igl.AABB()
         self._tree.init(vertices, faces)
-        self._wn = _igl.FastWindingNumberBVH()
+        self._wn = igl.FastWindingNumberBVH()
         self._wn.init(vertices, faces, 2)
 
     def closest(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -76,9 +91,13 @@ class _TrimeshBackend:
     """Slow fallback: trimesh's rtree-based proximity and ray-parity containment."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        import trimesh
+
         self._tm = trimesh.Trimesh(vertices, faces, process=False)
 
     def closest(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        import trimesh
+
         points, dist, face_ids = trimesh.proximity.closest_point(self._tm, q)
         return points, dist, np.asarray(face_ids, dtype=np.int64)
 
@@ -123,6 +142,8 @@ def _edge_counts(faces: np.ndarray) -> tuple[int, int]:
 
 def _repair(tm: trimesh.Trimesh) -> trimesh.Trimesh:
     """Drop degenerate/duplicate faces, fill small holes and fix the winding (in place)."""
+    import trimesh
+
     tm.update_faces(tm.nondegenerate_faces())
     tm.update_faces(tm.unique_faces())
     tm.remove_unreferenced_vertices()
@@ -183,6 +204,8 @@ class ObjectMesh:
                 before checking watertightness (coincident vertices are always welded).
             max_faces: refuse meshes with more faces (queries and SDF grids get slow).
         """
+        import trimesh
+
         p = Path(path)
         if not p.exists():
             raise MeshError(f"mesh file '{p}' does not exist; check the path")
@@ -209,6 +232,8 @@ class ObjectMesh:
     @staticmethod
     def _merge_loaded(loaded: Any, p: Path) -> trimesh.Trimesh:
         """Turn whatever trimesh returned into one Trimesh (scene geometries concatenated)."""
+        import trimesh
+
         if isinstance(loaded, trimesh.Scene):
             # dump() applies each node's transform, like force="mesh" does.
             parts = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
@@ -240,6 +265,8 @@ class ObjectMesh:
         max_faces: int = 200_000,
     ) -> ObjectMesh:
         """Validate a ``trimesh.Trimesh`` (not modified) and wrap it; see :meth:`load`."""
+        import trimesh
+
         if not isinstance(tm, trimesh.Trimesh):
             raise MeshError(
                 f"expected a trimesh.Trimesh for '{name}', got {type(tm).__name__}; "
@@ -261,6 +288,8 @@ class ObjectMesh:
         max_faces: int = 200_000,
     ) -> ObjectMesh:
         """Validate (V, 3) vertices and (F, 3) triangle indices and wrap them; see :meth:`load`."""
+        import trimesh
+
         if units not in UNIT_SCALE:
             raise MeshError(f"unknown units {units!r}; use one of 'auto', 'm', 'cm', 'mm'")
         try:
@@ -383,6 +412,8 @@ class ObjectMesh:
         return self._tm().copy()
 
     def _tm(self) -> trimesh.Trimesh:
+        import trimesh
+
         if self._tm_cache is None:
             self._tm_cache = trimesh.Trimesh(self._v, self._f, process=False)
         return self._tm_cache
@@ -513,7 +544,8 @@ class ObjectMesh:
     # ------------------------------------------------------------------ queries
     def _get_backend(self) -> _IglBackend | _TrimeshBackend:
         if self._backend is None:
-            self._backend = (_IglBackend if _igl is not None else _TrimeshBackend)(self._v, self._f)
+            use_igl = _igl_module() is not None
+            self._backend = (_IglBackend if use_igl else _TrimeshBackend)(self._v, self._f)
         return self._backend
 
     def closest_points(self, q: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

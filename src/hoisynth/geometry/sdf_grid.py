@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from hoisynth._io import atomic_save_npz
 from hoisynth.geometry.mesh import ObjectMesh
@@ -216,25 +217,13 @@ class SDFGrid(torch.nn.Module):
         top = torch.tensor([nx - 1, ny - 1, nz - 1], dtype=vals.dtype, device=vals.device)
         g = (p - self.origin) / self.spacing  # continuous grid index
         gc = torch.minimum(torch.maximum(g, torch.zeros_like(top)), top)
-        # Lower corner of the cell; the last cell is used for points on the upper face.
-        i0 = torch.minimum(gc.detach().floor(), top - 1)
-        t = gc - i0  # (N, 3) in [0, 1], carries the gradient
-        i0 = i0.long()
-        flat = vals.reshape(-1)
-        base = (i0[:, 0] * ny + i0[:, 1]) * nz + i0[:, 2]
-        sx, sy = ny * nz, nz
-        tx, ty, tz = t[:, 0], t[:, 1], t[:, 2]
-
-        def lerp_z(offset: int) -> torch.Tensor:
-            a = flat[base + offset]
-            b = flat[base + offset + 1]
-            return a + (b - a) * tz
-
-        c00, c01 = lerp_z(0), lerp_z(sy)
-        c10, c11 = lerp_z(sx), lerp_z(sx + sy)
-        c0 = c00 + (c01 - c00) * ty
-        c1 = c10 + (c11 - c10) * ty
-        inside_value = c0 + (c1 - c0) * tx
+        # Trilinear interpolation by grid_sample (one fused kernel, differentiable in the
+        # points): with align_corners=True, -1 and +1 are the centres of the first and last
+        # samples; its (x, y, z) grid axes are the input's (W, H, D), i.e. our (z, y, x).
+        unit = (gc * (2.0 / top) - 1.0).flip(-1).reshape(1, 1, 1, -1, 3)
+        inside_value = F.grid_sample(
+            vals[None, None], unit, mode="bilinear", padding_mode="border", align_corners=True
+        ).reshape(-1)
 
         # Distance from the point to the grid box (zero inside the box). clamp_min keeps
         # the sqrt gradient finite where the distance is zero.

@@ -210,6 +210,9 @@ class DiT(nn.Module):
     """
 
     kind = "dit"
+    #: Real frames' outputs do not depend on padded frames (self-attention masks padded keys,
+    #: every other layer is per frame), so a sampler may drop the padding altogether.
+    padding_free = True
 
     def __init__(self, config: DiTConfig) -> None:
         super().__init__()

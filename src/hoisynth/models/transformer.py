@@ -75,6 +75,9 @@ class TransformerDenoiser(nn.Module):
     """
 
     kind = "transformer"
+    #: Real frames' outputs do not depend on padded frames (self-attention masks padded keys,
+    #: every other layer is per frame), so a sampler may drop the padding altogether.
+    padding_free = True
 
     def __init__(self, config: TransformerConfig) -> None:
         super().__init__()

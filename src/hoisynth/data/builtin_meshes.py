@@ -1,0 +1,182 @@
+"""The built-in objects as shipped arrays: meshes, SDF grids and BPS codes.
+
+Generating from a built-in object's name needs its mesh, its BPS code (the network's object
+condition) and its signed-distance grid (the contact refinement). Built from scratch these cost
+~0.5 s of imports (trimesh and scipy for the procedural meshes of :mod:`hoisynth.data.objects`,
+libigl for the distance queries) and ~0.1 s of queries, a third of the 2-second budget of
+``hoisynth generate`` on a laptop. So the package ships, for the 81 built-in objects (seed 0):
+
+- ``assets/objects/builtin_meshes.npz``: the validated vertex and face arrays (exact float64);
+- ``assets/objects/builtin_encodings.npz``: each object's SDF grid (the refinement's default
+  resolution and padding) and BPS code (the shipped model's basis), of the object as the
+  pipeline places it (:func:`hoisynth.pipeline.rest_on_table`).
+
+Every encoding is stored with the key of what it was computed from (mesh fingerprint,
+resolution and padding, or basis points), and is only used when the key matches: a changed mesh,
+basis or setting silently falls back to computing. A test rebuilds the objects and the encodings
+and checks the shipped arrays against them, so a change of a builder cannot leave them stale.
+Rewrite both files with :func:`write_builtin_assets`.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoisynth._io import atomic_save_npz
+from hoisynth.geometry.mesh import ObjectMesh
+
+_ASSETS = Path(__file__).resolve().parent.parent / "assets" / "objects"
+#: ``<name>/vertices`` (V, 3) float64 metres, ``<name>/faces`` (F, 3) int32.
+MESH_ASSET = _ASSETS / "builtin_meshes.npz"
+#: ``<name>/sdf_values`` (nx, ny, nz) float32, ``sdf_origin`` (3,), ``sdf_spacing`` (),
+#: ``sdf_key``; ``<name>/bps_code`` (K,) float32, ``bps_key``.
+ENCODING_ASSET = _ASSETS / "builtin_encodings.npz"
+
+
+class _Archive:
+    """Read-on-demand view of an ``.npz``: only the arrays asked for are decompressed (the
+    encodings of all 81 objects would take ~0.1 s)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        with np.load(path, allow_pickle=False) as data:
+            self.keys = frozenset(data.files)
+        self._cache: dict[str, np.ndarray] = {}
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.keys
+
+    def get(self, key: str) -> np.ndarray | None:
+        return self[key] if key in self.keys else None
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in self._cache:
+            with np.load(self.path, allow_pickle=False) as data:
+                self._cache[key] = data[key]
+        return self._cache[key]
+
+
+@functools.lru_cache(maxsize=4)
+def _archive(path: Path) -> _Archive | None:
+    return _Archive(path) if path.is_file() else None
+
+
+def load_builtin_mesh(name: str, path: Path = MESH_ASSET) -> ObjectMesh | None:
+    """The shipped mesh of the built-in object ``name`` (seed 0), or None when the asset does not
+    hold it (an unknown name: :func:`hoisynth.data.objects.builtin_object` then builds it or
+    raises the error that names the known objects)."""
+    arrays = _archive(Path(path))
+    if arrays is None or f"{name}/vertices" not in arrays:
+        return None
+    return ObjectMesh(arrays[f"{name}/vertices"], arrays[f"{name}/faces"], name=name)
+
+
+# ---------------------------------------------------------------------------- encodings
+def sdf_key(mesh: ObjectMesh, resolution: int, padding: float) -> str:
+    """What an SDF grid depends on: the mesh arrays, the resolution and the padding."""
+    from hoisynth.geometry.sdf_grid import _cache_key
+
+    return _cache_key(mesh, resolution, padding)
+
+
+def bps_key(mesh: ObjectMesh, basis: Any) -> str:
+    """What a BPS code depends on: the mesh arrays and the basis points."""
+    points = np.ascontiguousarray(basis.points, dtype=np.float64)
+    text = f"bps-v1|{mesh.fingerprint}|{hashlib.sha256(points.tobytes()).hexdigest()}"
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def shipped_sdf(mesh: ObjectMesh, resolution: int, padding: float, path: Path = ENCODING_ASSET):  # noqa: ANN201 - SDFGrid | None
+    """The shipped SDF grid of ``mesh`` if it is a built-in object with these settings."""
+    arrays = _archive(Path(path))
+    stored = None if arrays is None else arrays.get(f"{mesh.name}/sdf_key")
+    if stored is None or str(stored) != sdf_key(mesh, resolution, padding):
+        return None
+    from hoisynth.geometry.sdf_grid import SDFGrid
+
+    return SDFGrid(
+        # from_mesh's own float64 -> float32 cast, so the grid is identical to a computed one
+        torch_tensor(arrays[f"{mesh.name}/sdf_values"]),
+        arrays[f"{mesh.name}/sdf_origin"],
+        float(arrays[f"{mesh.name}/sdf_spacing"]),
+        name=mesh.name,
+    )
+
+
+def shipped_bps_code(
+    mesh: ObjectMesh, basis: Any, path: Path = ENCODING_ASSET
+) -> np.ndarray | None:
+    """The shipped (K,) BPS distance code of ``mesh`` for ``basis``, if there is one."""
+    arrays = _archive(Path(path))
+    stored = None if arrays is None else arrays.get(f"{mesh.name}/bps_key")
+    if stored is None or str(stored) != bps_key(mesh, basis):
+        return None
+    return np.asarray(arrays[f"{mesh.name}/bps_code"])
+
+
+def torch_tensor(values: np.ndarray):  # noqa: ANN201 - torch.Tensor
+    import torch
+
+    return torch.from_numpy(np.array(values, dtype=np.float32))
+
+
+# ---------------------------------------------------------------------------- writing
+def builtin_mesh_arrays() -> dict[str, np.ndarray]:
+    """Build every built-in object (seed 0) and return the arrays :data:`MESH_ASSET` stores."""
+    from hoisynth.data.objects import builtin_object, list_builtin_objects
+
+    arrays: dict[str, np.ndarray] = {}
+    for name in list_builtin_objects():
+        mesh = builtin_object(name).to_object_mesh()
+        arrays[f"{name}/vertices"] = np.asarray(mesh.vertices, dtype=np.float64)
+        arrays[f"{name}/faces"] = np.asarray(mesh.faces, dtype=np.int32)
+    return arrays
+
+
+def builtin_encoding_arrays(
+    meshes: dict[str, np.ndarray], basis: Any, resolution: int, padding: float
+) -> dict[str, np.ndarray]:
+    """SDF grids and BPS codes of the placed built-in objects (the :data:`ENCODING_ASSET`
+    arrays) from the mesh arrays of :func:`builtin_mesh_arrays`."""
+    from hoisynth.geometry.sdf_grid import SDFGrid
+    from hoisynth.pipeline import rest_on_table
+
+    arrays: dict[str, np.ndarray] = {}
+    names = sorted({key.split("/")[0] for key in meshes})
+    for name in names:
+        mesh = rest_on_table(
+            ObjectMesh(meshes[f"{name}/vertices"], meshes[f"{name}/faces"], name=name)
+        )
+        grid = SDFGrid.from_mesh(mesh, resolution=resolution, padding=padding)
+        arrays[f"{name}/sdf_values"] = grid.values.numpy().astype(np.float32)
+        arrays[f"{name}/sdf_origin"] = grid.origin.double().numpy()
+        arrays[f"{name}/sdf_spacing"] = np.float64(float(grid.spacing))
+        arrays[f"{name}/sdf_key"] = np.array(sdf_key(mesh, resolution, padding))
+        arrays[f"{name}/bps_code"] = np.asarray(basis.encode(mesh), dtype=np.float32)
+        arrays[f"{name}/bps_key"] = np.array(bps_key(mesh, basis))
+    return arrays
+
+
+def write_builtin_assets(model: str | Path = "default") -> tuple[Path, Path]:
+    """Rewrite :data:`MESH_ASSET` and :data:`ENCODING_ASSET` (after a builder, the refinement's
+    grid settings or the shipped model's basis changed):
+    ``python -c "from hoisynth.data.builtin_meshes import write_builtin_assets as w; w()"``."""
+    from hoisynth.geometry.bps import BPSBasis
+    from hoisynth.pipeline import DEFAULT_MODEL_DIR
+    from hoisynth.refine import RefineConfig, grid_padding
+
+    root = DEFAULT_MODEL_DIR if str(model) == "default" else Path(model)
+    basis = BPSBasis.load(root / "bps.npz")
+    cfg = RefineConfig()
+    meshes = builtin_mesh_arrays()
+    encodings = builtin_encoding_arrays(meshes, basis, cfg.grid_resolution, grid_padding(cfg))
+    _ASSETS.mkdir(parents=True, exist_ok=True)
+    atomic_save_npz(MESH_ASSET, **meshes)
+    atomic_save_npz(ENCODING_ASSET, **encodings)
+    _archive.cache_clear()
+    return MESH_ASSET, ENCODING_ASSET
