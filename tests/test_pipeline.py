@@ -222,3 +222,35 @@ def test_sampling_only_the_real_frames_gives_the_padded_windows_result(pipe, mon
     padded = pipe.generate_features(text, "glass_medium", 2, 7, cfg)
     torch.testing.assert_close(short.grasp, padded.grasp, rtol=0, atol=1e-4)
     torch.testing.assert_close(short.full, padded.full, rtol=0, atol=1e-4)
+
+
+def test_a_prompt_gets_the_usual_length_of_the_action_it_names(pipe, tiny_dataset) -> None:
+    import statistics
+
+    from hoisynth.data.stats import action_lengths
+
+    lengths = action_lengths(tiny_dataset)
+    records = json.loads((tiny_dataset / "index.json").read_text())["sequences"]
+    for action, typical in lengths.items():
+        mine = [r for r in records if r["split"] == "train" and r["action"] == action]
+        assert typical["count"] == len(mine)
+        assert typical["frames"] == int(statistics.median(r["frames"] for r in mine))
+        assert typical["grasp_frames"] == int(statistics.median(r["grasp_frame"] + 1 for r in mine))
+
+    saved = pipe.lengths_by_action
+    try:
+        pipe.lengths_by_action = {"pour": {"frames": 70, "grasp_frames": 25}}
+        cfg = GenerationConfig(steps=2)
+        poured = pipe.generate_features(
+            "The person pours from the glass.", "glass_medium", 1, 0, cfg
+        )
+        assert poured.full.shape[1] == 70 and poured.grasp_frames == 25
+        other = pipe.generate_features("The person lifts the glass.", "glass_medium", 1, 0, cfg)
+        assert other.full.shape[1] == pipe.full.info["median_frames"]
+        fixed = GenerationConfig(steps=2, num_frames=64, grasp_frames=20)  # the config wins
+        assert (
+            pipe.generate_features("The person pours.", "glass_medium", 1, 0, fixed).full.shape[1]
+            == 64
+        )
+    finally:
+        pipe.lengths_by_action = saved

@@ -176,10 +176,40 @@ def bench_generate(
     no_refine: Annotated[
         bool, typer.Option(help="Time it without the contact refinement.")
     ] = False,
+    processes: Annotated[
+        int,
+        typer.Option(
+            help="Time N fresh processes (imports, load and first sequence each) and print the "
+            "median, min and max: robust figures on a busy machine."
+        ),
+    ] = 0,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the figures as one JSON line.")
+    ] = False,
 ) -> None:
-    """End-to-end time of one sequence: model and text-encoder load, then generation."""
+    """End-to-end time of one sequence: imports, model and text-encoder load, then generation."""
+    import json
     import time
 
+    if processes > 0:
+        import statistics
+        import subprocess
+        import sys
+
+        cmd = [sys.executable, "-m", "hoisynth.cli", "bench", "generate", "--json",
+               "--repeats", "0", "--text", text, "--object", object_, "--checkpoint", checkpoint]  # fmt: skip
+        cmd += (["--steps", str(steps)] if steps else []) + (["--no-refine"] if no_refine else [])
+        runs = []
+        for _ in range(processes):
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            if done.returncode != 0:
+                raise HoisynthError(f"a timed process failed: {done.stderr.strip()[-300:]}")
+            runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
+        for key in ("load_s", "first_sequence_s", "end_to_end_s"):
+            vals = [r[key] for r in runs]
+            typer.echo(f"{key[:-2].replace('_', ' ')}: median {statistics.median(vals):.3f} s "
+                       f"(min {min(vals):.3f}, max {max(vals):.3f}) over {processes} processes")  # fmt: skip
+        return
     t0 = time.perf_counter()
     from hoisynth.pipeline import HOIPipeline
 
@@ -197,6 +227,12 @@ def bench_generate(
         s = time.perf_counter()
         pipe.generate(text, object_, 1, k + 1, config)
         times.append(time.perf_counter() - s)
+    if json_out:
+        figures = {"load_s": t2 - t0, "first_sequence_s": t3 - t2, "end_to_end_s": t3 - t0}
+        if times:
+            figures["next_sequence_s"] = sorted(times)[len(times) // 2]
+        typer.echo(json.dumps({k: round(v, 4) for k, v in figures.items()}))
+        return
     typer.echo(f"model load {t1 - t0:.3f} s, text encoder load {t2 - t1:.3f} s, "
                f"first sequence {t3 - t2:.3f} s; end to end (load + first) {t3 - t0:.3f} s")  # fmt: skip
     if times:

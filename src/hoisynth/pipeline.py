@@ -379,6 +379,8 @@ class HOIPipeline:
         self.bps = bps
         self.hand_model = hand_model or OpenHand()
         self._text_encoder = text_encoder
+        #: action -> {"frames", "grasp_frames"}: the training medians per action (model.json)
+        self.lengths_by_action: dict[str, dict[str, int]] = {}
         data = full.config.data
         self.codec = FeatureCodec(
             self.hand_model,
@@ -406,12 +408,15 @@ class HOIPipeline:
             raise PipelineError(
                 f"model folder {root} not found; pass 'default' or a folder with grasp/, full/ and bps.npz"
             )
-        single = False
+        meta: dict[str, Any] = {}
         if (root / "model.json").is_file():
             try:
-                single = bool(json.loads((root / "model.json").read_text()).get("single_stage"))
+                meta = json.loads((root / "model.json").read_text())
+                if not isinstance(meta, dict):
+                    raise AttributeError("not an object")
             except (json.JSONDecodeError, AttributeError) as exc:
                 raise PipelineError(f"{root / 'model.json'} is not valid JSON: {exc}") from exc
+        single = bool(meta.get("single_stage"))
         for part in ("full", "bps.npz") if single else ("grasp", "full", "bps.npz"):
             if not (root / part).exists():
                 raise PipelineError(
@@ -423,7 +428,10 @@ class HOIPipeline:
             full = StageModel.load(root / "full")
         except HoisynthError as exc:
             raise PipelineError(f"cannot load the model in {root}: {exc}") from exc
-        return cls(grasp, full, BPSBasis.load(root / "bps.npz"), hand_model=hand_model)
+        pipe = cls(grasp, full, BPSBasis.load(root / "bps.npz"), hand_model=hand_model)
+        lengths = meta.get("lengths_by_action")
+        pipe.lengths_by_action = dict(lengths) if isinstance(lengths, dict) else {}
+        return pipe
 
     @property
     def text_encoder(self):  # noqa: ANN201
@@ -503,6 +511,19 @@ class HOIPipeline:
         target, use = target[cols], use[cols]
         return self.grasp.normalize(target), use
 
+    def typical_lengths(self, text: str) -> tuple[int, int]:
+        """(grasp frames, frames) for ``text`` when the config gives none: the training medians
+        of the action the prompt names (``model.json``'s ``lengths_by_action``), else of all
+        training sequences."""
+        from hoisynth.data.texts import parse_action_from_text
+
+        n_g = int(self.full.info.get("median_grasp_frames", 35))
+        n = int(self.full.info.get("median_frames", 150))
+        typical = self.lengths_by_action.get(parse_action_from_text(text) or "")
+        if typical:
+            n_g, n = int(typical["grasp_frames"]), int(typical["frames"])
+        return n_g, n
+
     # ------------------------------------------------------------------ generation
     def generate_features(
         self,
@@ -524,8 +545,9 @@ class HOIPipeline:
         gen = torch.Generator().manual_seed(int(seed))
         f_len = self.full.config.data.num_frames
         g_len = f_len if self.grasp is None else self.grasp.config.data.num_frames
-        n_g = int(cfg.grasp_frames or self.full.info.get("median_grasp_frames", 35))
-        n = int(cfg.num_frames or self.full.info.get("median_frames", 150))
+        typical_g, typical = self.typical_lengths(text)
+        n = int(cfg.num_frames or min(typical, f_len))
+        n_g = int(cfg.grasp_frames or max(min(typical_g, g_len, n - 1), 2))
         if not 2 <= n_g <= g_len or not n_g < n <= f_len:
             raise PipelineError(
                 f"frames must satisfy 2 <= grasp_frames ({n_g}) <= {g_len} and grasp_frames < "

@@ -233,3 +233,29 @@ def format_stats(stats: DatasetStats) -> str:
         for split, figures in stats.per_split.items():
             lines.append(f"  {split}: {figures}")
     return "\n".join(lines)
+
+
+def action_lengths(directory: str | Path, split: str = "train") -> dict[str, dict[str, int]]:
+    """Typical lengths per action class of a dataset split, from its ``index.json``.
+
+    Returns:
+        action -> ``{"frames": median sequence length, "grasp_frames": median frames up to and
+        including the grasp frame, "count": sequences}``. Models store it (``model.json``) so
+        that a prompt naming an action gets that action's usual duration: a drink takes longer
+        than a lift, and a motion squeezed into the overall median is harder to recognise.
+    """
+    by_action: dict[str, list[tuple[int, int]]] = {}
+    for rec in _load_index(Path(directory)):
+        if rec.get("split") != split or "action" not in rec or "frames" not in rec:
+            continue
+        grasp = int(rec.get("grasp_frame", 0)) + 1
+        by_action.setdefault(str(rec["action"]), []).append((int(rec["frames"]), grasp))
+    out = {}
+    for action, pairs in sorted(by_action.items()):
+        arr = np.asarray(pairs)
+        out[action] = {
+            "frames": int(np.median(arr[:, 0])),
+            "grasp_frames": int(np.median(arr[:, 1])),
+            "count": len(pairs),
+        }
+    return out

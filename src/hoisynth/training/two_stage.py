@@ -50,13 +50,14 @@ def train_two_stage(
 
     with np.load(Path(data) / "features" / "bps.npz", allow_pickle=False) as z:
         BPSBasis(np.asarray(z["basis"], np.float64), float(z["radius"]), 0).save(out / "bps.npz")
-    atomic_write_text(
-        out / "model.json",
-        json.dumps(
-            {"preset": preset, "stages": stage_presets, "data": str(data), "single_stage": single},
-            indent=2,
-        ),
-    )
+    from hoisynth.data.stats import action_lengths
+
+    meta = {"preset": preset, "stages": stage_presets, "data": str(data), "single_stage": single}
+    try:  # each action's usual duration, the default length of a prompt naming it
+        meta["lengths_by_action"] = action_lengths(data)
+    except HoisynthError:  # a data source without index.json: the overall medians apply
+        pass
+    atomic_write_text(out / "model.json", json.dumps(meta, indent=2))
     return out
 
 
