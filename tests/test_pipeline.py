@@ -254,3 +254,17 @@ def test_a_prompt_gets_the_usual_length_of_the_action_it_names(pipe, tiny_datase
         )
     finally:
         pipe.lengths_by_action = saved
+
+
+def test_export_model_keeps_what_sampling_needs(tiny_model, tmp_path) -> None:
+    from hoisynth.training.two_stage import export_model
+
+    dest = export_model(tiny_model, tmp_path / "exported")
+    assert sorted(p.name for p in (dest / "full").iterdir()) == ["config.json", "ema.safetensors"]
+    exported = HOIPipeline.from_pretrained(dest)
+    assert exported.lengths_by_action and set(exported.lengths_by_action) <= {
+        "drink", "handover", "inspect", "lift_place", "pass", "pick_place_repeat", "pour", "shake"
+    }  # fmt: skip
+    cfg = GenerationConfig(steps=2, refine_contacts=False)
+    a = exported.generate_features("The person lifts the glass.", "glass_medium", 1, 0, cfg)
+    assert torch.isfinite(a.full).all()

@@ -75,9 +75,18 @@ def export_model(run: str | Path, dest: str | Path) -> Path:
         (tmp / stage).mkdir(parents=True)
         for name in ("config.json", "ema.safetensors"):
             shutil.copy2(ckpt / name, tmp / stage / name)
-    for name in ("bps.npz", "model.json"):
-        if (run / name).is_file():
-            shutil.copy2(run / name, tmp / name)
+    if (run / "bps.npz").is_file():
+        shutil.copy2(run / "bps.npz", tmp / "bps.npz")
+    if (run / "model.json").is_file():
+        meta = json.loads((run / "model.json").read_text())
+        if "lengths_by_action" not in meta and meta.get("data"):  # runs from before it existed
+            from hoisynth.data.stats import action_lengths
+
+            try:
+                meta["lengths_by_action"] = action_lengths(meta["data"])
+            except HoisynthError:
+                pass
+        atomic_write_text(tmp / "model.json", json.dumps(meta, indent=2))
     if dest.exists():
         shutil.rmtree(dest)
     tmp.rename(dest)
