@@ -654,7 +654,10 @@ def generate(
     join: Annotated[
         str, typer.Option(help="auto, impute (DiffH2O) or inpaint (FlowHOI).")
     ] = "auto",
-    frames: Annotated[int | None, typer.Option(help="Total frames (default: typical).")] = None,
+    frames: Annotated[
+        int | None,
+        typer.Option(help="Total frames (default: the training median of the action named)."),
+    ] = None,
     checkpoint: Annotated[
         str, typer.Option(help="'default' or a model folder with grasp/, full/, bps.npz.")
     ] = "default",
