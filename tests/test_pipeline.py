@@ -268,3 +268,12 @@ def test_export_model_keeps_what_sampling_needs(tiny_model, tmp_path) -> None:
     cfg = GenerationConfig(steps=2, refine_contacts=False)
     a = exported.generate_features("The person lifts the glass.", "glass_medium", 1, 0, cfg)
     assert torch.isfinite(a.full).all()
+    # A model's card can set its own guidance scale; the config still wins.
+    assert exported.resolve_guidance(cfg) == 2.5
+    meta = json.loads((dest / "model.json").read_text())
+    (dest / "model.json").write_text(json.dumps({**meta, "guidance_scale": 3.5}))
+    tuned = HOIPipeline.from_pretrained(dest)
+    assert tuned.resolve_guidance(cfg) == 3.5
+    assert tuned.resolve_guidance(GenerationConfig(guidance_scale=1.0)) == 1.0
+    b = tuned.generate_features("The person lifts the glass.", "glass_medium", 1, 0, cfg)
+    assert not torch.allclose(a.full, b.full)

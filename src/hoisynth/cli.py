@@ -642,7 +642,10 @@ def generate(
         str | None, typer.Option(help="flow, euler, heun, midpoint (flow models); ddpm, ddim.")
     ] = None,
     steps: Annotated[int | None, typer.Option(help="Sampling steps per stage.")] = None,
-    guidance_scale: Annotated[float, typer.Option(help="Classifier-free guidance scale.")] = 2.5,
+    guidance_scale: Annotated[
+        float | None,
+        typer.Option(help="Classifier-free guidance scale (default: the model's, see its card)."),
+    ] = None,
     grasp_ref: Annotated[
         str | None,
         typer.Option(
@@ -710,7 +713,8 @@ def generate(
     written = []
     for k, (prompt, obj, seqs, seconds) in enumerate(results):
         entry = {"text": prompt, "object": obj, "seed": seed + k, "sampler": sampler or "default",
-                 "steps": steps, "guidance_scale": guidance_scale, "seconds": round(seconds, 3),
+                 "steps": steps, "guidance_scale": pipe.resolve_guidance(config),
+                 "seconds": round(seconds, 3),
                  "samples": []}  # fmt: skip
         for b, (seq, figures) in enumerate(
             zip(seqs, summarize(seqs, pipe.hand_model), strict=True)

@@ -36,6 +36,8 @@ from hoisynth.data.sequence import HandTrack, HOISequence
 from hoisynth.errors import HoisynthError
 from hoisynth.geometry.mesh import ObjectMesh
 
+#: Classifier-free guidance scale of a model whose model.json names none (FlowHOI's).
+DEFAULT_GUIDANCE_SCALE = 2.5
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "assets" / "models" / "default"
 MAX_PROMPT_CHARS = 1000
 
@@ -52,7 +54,8 @@ class GenerationConfig:
         sampler: diffusion ``"ddpm"`` / ``"ddim"``; flow ``"euler"`` / ``"midpoint"`` / ``"heun"``;
             the shorthands ``"flow"`` (Euler) and ``"diffusion"`` (DDIM) pick the right one.
         steps: sampling steps of each stage.
-        guidance_scale: classifier-free guidance scale (2.5).
+        guidance_scale: classifier-free guidance scale; None: the model's own (``model.json``
+            ``"guidance_scale"``, chosen on its card), else 2.5 (FlowHOI).
         join: ``"auto"``, ``"impute"`` (DiffH2O eq. 5) or ``"inpaint"`` (FlowHOI eqs. 23-24).
         grasp_guidance_scale: grasp-guidance strength (used when a reference grasp is given);
             keep ``scale * step weight`` below ~1 (e.g. <= 4 for 8 flow steps).
@@ -68,7 +71,7 @@ class GenerationConfig:
 
     sampler: str | None = None
     steps: int | None = None
-    guidance_scale: float = 2.5
+    guidance_scale: float | None = None
     join: str = "auto"
     grasp_guidance_scale: float = 2.0
     guidance_through_network: bool = False
@@ -381,6 +384,8 @@ class HOIPipeline:
         self._text_encoder = text_encoder
         #: action -> {"frames", "grasp_frames"}: the training medians per action (model.json)
         self.lengths_by_action: dict[str, dict[str, int]] = {}
+        #: classifier-free guidance scale when the config gives none (model.json)
+        self.default_guidance_scale = DEFAULT_GUIDANCE_SCALE
         data = full.config.data
         self.codec = FeatureCodec(
             self.hand_model,
@@ -431,6 +436,8 @@ class HOIPipeline:
         pipe = cls(grasp, full, BPSBasis.load(root / "bps.npz"), hand_model=hand_model)
         lengths = meta.get("lengths_by_action")
         pipe.lengths_by_action = dict(lengths) if isinstance(lengths, dict) else {}
+        if isinstance(meta.get("guidance_scale"), int | float):
+            pipe.default_guidance_scale = float(meta["guidance_scale"])
         return pipe
 
     @property
@@ -510,6 +517,12 @@ class HOIPipeline:
                 use[sl[f"{side}.{key}"]] = True
         target, use = target[cols], use[cols]
         return self.grasp.normalize(target), use
+
+    def resolve_guidance(self, config: GenerationConfig) -> float:
+        """The classifier-free guidance scale ``config`` asks for, else the model's default."""
+        if config.guidance_scale is None:
+            return self.default_guidance_scale
+        return float(config.guidance_scale)
 
     def typical_lengths(self, text: str) -> tuple[int, int]:
         """(grasp frames, frames) for ``text`` when the config gives none: the training medians
@@ -656,7 +669,7 @@ class HOIPipeline:
                 cond,
                 sampler=stage.sampler_for(cfg.sampler),
                 steps=stage.steps_for(cfg.steps),
-                guidance_scale=cfg.guidance_scale,
+                guidance_scale=self.resolve_guidance(cfg),
                 generator=gen,
                 callback=callback,
                 x_init=x_init,
@@ -690,7 +703,7 @@ class HOIPipeline:
             velocity = self.transition_wrist_velocity(seq, res.grasp_frames - 1)
             seq.metadata.update(
                 seed=int(seed), sample=b, sampler=cfg.sampler or self.full.kind, steps=cfg.steps,
-                guidance_scale=cfg.guidance_scale, join=res.join, seconds=round(seconds / num_samples, 4),
+                guidance_scale=self.resolve_guidance(cfg), join=res.join, seconds=round(seconds / num_samples, 4),
                 grasp_guidance=grasp_reference is not None, transition_wrist_velocity=velocity,
             )  # fmt: skip
             out.append(seq)

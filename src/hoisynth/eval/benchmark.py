@@ -65,7 +65,7 @@ class BenchmarkModel:
         checkpoint: model folder or ``"default"``.
         grasp_guidance: steer the grasping stage toward the item's ground-truth grasp.
         sampler, steps: sampling settings (None: the model's defaults).
-        guidance_scale: classifier-free guidance scale.
+        guidance_scale: classifier-free guidance scale (None: the model's default).
         refine: apply the contact refinement (:mod:`hoisynth.refine`); ``raw`` in a spec
             turns it off to score the network's own output.
     """
@@ -76,7 +76,7 @@ class BenchmarkModel:
     sampler: str | None = None
     steps: int | None = None
     refine: bool = True
-    guidance_scale: float = 2.5
+    guidance_scale: float | None = None
 
     @classmethod
     def parse(cls, spec: str) -> BenchmarkModel:
