@@ -152,7 +152,9 @@ def refine_contacts(
     # One forward pass: a change of translation moves every vertex by the same vector.
     outputs = seq.hand_outputs(hand_model)
     stride = max(int(cfg.vertex_stride), 1)
-    base = {s: outputs[s].vertices.detach().double().numpy()[:, ::stride] for s in sides}
+    base = {s: outputs[s].vertices.detach()[:, ::stride].float().contiguous() for s in sides}
+    trans_t = torch.as_tensor(trans, dtype=torch.float32)
+    rot_t = torch.as_tensor(rot, dtype=torch.float32)
     # Ask the subsample for the full count: then the whole mesh surely has it.
     needed = max(int(cfg.contact_vertices), 1)
     passes = max(int(cfg.passes), 1)
@@ -163,9 +165,8 @@ def refine_contacts(
         step = {s: np.zeros((seq.num_frames, 3)) for s in sides}
         closest = {}
         for side in sides:
-            verts = base[side] + offsets[side][:, None]  # (T, V, 3) world
-            local = np.matmul(verts - trans[:, None], rot)  # R_t^T (v - t_t), row vectors
-            pts = torch.as_tensor(local, dtype=torch.float32)
+            verts = _shifted(base[side], offsets[side])  # (T, V, 3) world
+            pts = _object_frame(verts, trans_t, rot_t)
             with torch.no_grad():
                 dist = sdf.query(pts).double().numpy()  # (T, V)
             t_idx = np.arange(seq.num_frames)
@@ -201,14 +202,14 @@ def refine_contacts(
             break
     out = _with_offsets(seq, offsets)
     if cfg.settle_after_release:
-        verts = {s: base[s] + offsets[s][:, None] for s in sides}
+        verts = {s: _shifted(base[s], offsets[s]) for s in sides}
         out = _settle_after_release(out, verts, sdf, int(grasp_frame), cfg, needed)
     return out
 
 
 def _contact_frames(
     seq: HOISequence,
-    hand_verts: dict[str, np.ndarray],
+    hand_verts: dict[str, torch.Tensor],
     sdf,  # noqa: ANN001
     cfg: RefineConfig,
     needed: int,
@@ -218,17 +219,18 @@ def _contact_frames(
     rot = seq.object_rotations()
     trans = np.asarray(seq.object_transl, np.float64)
     touch = {}
+    trans_t = torch.as_tensor(trans, dtype=torch.float32)
+    rot_t = torch.as_tensor(rot, dtype=torch.float32)
     for side, verts in hand_verts.items():
-        local = np.matmul(verts - trans[:, None], rot)
         with torch.no_grad():
-            dist = sdf.query(torch.as_tensor(local, dtype=torch.float32)).double().numpy()
+            dist = sdf.query(_object_frame(verts, trans_t, rot_t)).double().numpy()
         touch[side] = (np.abs(dist) < cfg.contact_threshold).sum(axis=1) >= needed
     return touch
 
 
 def _settle_after_release(
     seq: HOISequence,
-    hand_verts: dict[str, np.ndarray],
+    hand_verts: dict[str, torch.Tensor],
     sdf,  # noqa: ANN001
     grasp_frame: int,
     cfg: RefineConfig,
@@ -298,6 +300,17 @@ def _settle_after_release(
         object_orient=orient.astype(np.float32),
         hands=hands,
     )
+
+
+def _shifted(verts: torch.Tensor, offsets: np.ndarray) -> torch.Tensor:
+    """(T, V, 3) float32 vertices moved by per-frame (T, 3) offsets."""
+    return verts + torch.as_tensor(offsets, dtype=torch.float32)[:, None]
+
+
+def _object_frame(points: torch.Tensor, trans: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
+    """(T, V, 3) world points in the object's frame per frame, ``R_t^T (p - t_t)`` (row vectors);
+    float32 torch (one batched matmul; numpy float64 took ~10x longer)."""
+    return torch.bmm(points - trans[:, None], rot)
 
 
 def _with_offsets(seq: HOISequence, offsets: dict[str, np.ndarray]) -> HOISequence:
