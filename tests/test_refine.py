@@ -128,3 +128,47 @@ def test_object_let_go_in_the_air_is_carried_down_and_stays(held_sequence) -> No
     contact = np.any(np.stack([(np.abs(d) < 0.005).sum(1) >= 10 for d in dist.values()]), 0)
     assert held_while_moved(out, contact)
     assert not unsupported_frames(out)[-5:].any()  # resting at the end
+
+
+def _exact_per_hand(seq: HOISequence, hand) -> dict[str, np.ndarray]:
+    """side -> (T / STRIDE,) exact 10th-smallest |signed distance| (m) of the hand's vertices."""
+    mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+    frames = np.arange(0, seq.num_frames, STRIDE)
+    rot = seq.object_rotations()[frames]
+    trans = np.asarray(seq.object_transl)[frames]
+    out = {}
+    for side, hand_out in seq.hand_outputs(hand, frames=frames).items():
+        verts = hand_out.vertices.detach().double().numpy()
+        local = np.einsum("tji,tvj->tvi", rot, verts - trans[:, None])
+        d = np.abs(mesh.signed_distance(local.reshape(-1, 3)).reshape(local.shape[:2]))
+        out[side] = np.partition(d, 9, axis=1)[:, 9]
+    return out
+
+
+def test_named_holders_are_each_pulled_onto_the_object(tiny_dataset) -> None:
+    """Both hands hovering: by default only the nearest is pulled in; with both as holders (a
+    text naming both hands) each is."""
+    index = json.loads((tiny_dataset / "index.json").read_text())["sequences"]
+    rec = next(
+        (r for r in index if r["object"].startswith("cylinder") and r["active_hands"] == "both"),
+        None,
+    )
+    assert rec is not None, "the tiny dataset has no two-handed cylinder sequence; check its config"
+    seq = HOISequence.load(tiny_dataset / rec["file"])
+    hand = OpenHand(flat_hand_mean=True)
+    hover = _shift(seq, 0.03)
+    mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
+    moved = unsupported_frames(seq)[::STRIDE]
+    grasp = int(seq.labels["grasp_frame"])
+    before = _exact_per_hand(hover, hand)
+    both_near = moved & (before["right"] < 0.045) & (before["left"] < 0.045)
+    assert both_near.sum() >= 5  # the test is meaningful
+    nearest_only = _exact_per_hand(refine_contacts(hover, mesh, hand, grasp), hand)
+    held_by_both = _exact_per_hand(
+        refine_contacts(hover, mesh, hand, grasp, holders=("right", "left")), hand
+    )
+    both = np.mean(
+        (held_by_both["right"] < 0.005) & (held_by_both["left"] < 0.005), where=both_near
+    )
+    one = np.mean((nearest_only["right"] < 0.005) & (nearest_only["left"] < 0.005), where=both_near)
+    assert both > 0.8 and one < 0.5, (both, one)

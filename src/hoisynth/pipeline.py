@@ -750,9 +750,13 @@ class HOIPipeline:
         if cfg.postprocess:
             seq = postprocess(seq, mesh, n_g - 1)
             if cfg.refine_contacts:
+                from hoisynth.data.texts import parse_hands_from_text
                 from hoisynth.refine import refine_contacts
 
-                seq = refine_contacts(seq, mesh, self.hand_model, n_g - 1, sdf=sdf)
+                # A text naming both hands has both hold the object; else the nearest one does.
+                both = parse_hands_from_text(text) == "both"
+                holders = ("right", "left") if both else None
+                seq = refine_contacts(seq, mesh, self.hand_model, n_g - 1, sdf=sdf, holders=holders)
         seq.validate()
         return seq
 

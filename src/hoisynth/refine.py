@@ -125,6 +125,7 @@ def refine_contacts(
     grasp_frame: int = 0,
     config: RefineConfig | None = None,
     sdf=None,  # noqa: ANN001 - optional SDFGrid of ``mesh`` in its own frame
+    holders: tuple[str, ...] | None = None,
 ) -> HOISequence:
     """A copy of ``seq`` with hand translations refined (see the module docstring).
 
@@ -135,6 +136,9 @@ def refine_contacts(
         grasp_frame: contact is only enforced from this frame on.
         config: thresholds and smoothing.
         sdf: a prebuilt signed-distance grid of ``mesh`` (padding >= ``reach``), else built here.
+        holders: the hands that hold the object (e.g. both, when the text says so): each of them
+            within ``reach`` is pulled onto it where it needs support. None: the nearest hand,
+            where no hand touches.
     """
     from hoisynth.geometry.smoothing import gaussian_smooth
 
@@ -180,14 +184,19 @@ def refine_contacts(
             push = np.where(dmin < -cfg.max_depth, -dmin - cfg.max_depth * 0.5, 0.0)
             step[side] += np.einsum("tij,tj->ti", rot, normal * push[:, None])
             closest[side] = (dmin, dk, np.einsum("tij,tj->ti", rot, normal))
-        # Pull the nearest hand in on moved frames where no hand touches.
+        # Pull the nearest hand in on moved frames where no hand touches (or every holder that
+        # does not touch).
         near = np.stack([closest[s][1] for s in sides])  # (H, T) k-th closest distances
         nearest = near.argmin(axis=0)
         gap = near[nearest, np.arange(seq.num_frames)]
         pull = moved & (gap > cfg.contact_threshold) & (gap < cfg.reach)
         for h, side in enumerate(sides):
-            sel = pull & (nearest == h)
             dmin, dk, normal_w = closest[side]
+            if holders:
+                reachable = (dk > cfg.contact_threshold) & (dk < cfg.reach)
+                sel = moved & reachable & (side in holders)
+            else:
+                sel = pull & (nearest == h)
             # Bring the k-th vertex to ``contact_gap`` without sinking the closest one.
             amount = np.minimum(dk - cfg.contact_gap, dmin + cfg.max_depth * 0.5)
             step[side] -= normal_w * np.where(sel, np.maximum(amount, 0.0), 0.0)[:, None]
