@@ -8,8 +8,9 @@ hand's translation (never its pose or the object) by a smooth per-frame offset s
   distance gradient at the deepest vertex), and
 - on every frame after the grasp where the object is off the table or moving, the hand
   nearest to the object touches it (pulled in along the gradient at its closest vertex, to
-  ``contact_gap`` from the surface) when it is within ``reach`` of it; a hand further away is
-  left alone, as the motion is then not a grasp that a nudge could fix.
+  ``contact_gap`` from the surface) when it is within ``reach`` of it, or every one of the
+  ``holders`` does (the pipeline passes both hands when the text names both); a hand further
+  away is left alone, as the motion is then not a grasp that a nudge could fix.
 
 Finally, after the last frame a hand touches the object, the object stays where it was let go,
 and if that was in the air the hands that held it carry it down to the table first (a small
