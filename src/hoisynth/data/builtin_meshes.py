@@ -100,8 +100,8 @@ def shipped_sdf(mesh: ObjectMesh, resolution: int, padding: float, path: Path = 
     from hoisynth.geometry.sdf_grid import SDFGrid
 
     return SDFGrid(
-        # from_mesh's own float64 -> float32 cast, so the grid is identical to a computed one
-        torch_tensor(arrays[f"{mesh.name}/sdf_values"]),
+        # stored as from_mesh's float64 -> float32 cast: identical to a computed grid
+        _float32_tensor(arrays[f"{mesh.name}/sdf_values"]),
         arrays[f"{mesh.name}/sdf_origin"],
         float(arrays[f"{mesh.name}/sdf_spacing"]),
         name=mesh.name,
@@ -119,8 +119,8 @@ def shipped_bps_code(
     return np.asarray(arrays[f"{mesh.name}/bps_code"])
 
 
-def torch_tensor(values: np.ndarray):  # noqa: ANN201 - torch.Tensor
-    import torch
+def _float32_tensor(values: np.ndarray):  # noqa: ANN201 - torch.Tensor
+    import torch  # here: this module is imported before torch is needed
 
     return torch.from_numpy(np.array(values, dtype=np.float32))
 
