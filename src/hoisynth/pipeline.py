@@ -34,7 +34,7 @@ import torch
 from hoisynth.data.features import FeatureCodec, FeatureConfig
 from hoisynth.data.sequence import HandTrack, HOISequence
 from hoisynth.errors import HoisynthError
-from hoisynth.geometry.mesh import ObjectMesh
+from hoisynth.geometry.mesh import SUPPORTED_SUFFIXES, ObjectMesh
 
 #: Classifier-free guidance scale of a model whose model.json names none (FlowHOI's).
 DEFAULT_GUIDANCE_SCALE = 2.5
@@ -325,7 +325,7 @@ def _object_mesh(obj: ObjectMesh | str | Path) -> ObjectMesh:
     if isinstance(obj, ObjectMesh):
         return obj
     text = str(obj)
-    if Path(text).suffix.lower() in (".obj", ".ply", ".stl", ".glb", ".gltf", ".off"):
+    if Path(text).suffix.lower() in SUPPORTED_SUFFIXES:
         return ObjectMesh.load(text)
     from hoisynth.data.builtin_meshes import load_builtin_mesh
 

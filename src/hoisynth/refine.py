@@ -150,7 +150,7 @@ def refine_contacts(
     if sdf is None:
         sdf = object_sdf(mesh, cfg)
     rot = seq.object_rotations()  # (T, 3, 3) object -> world
-    trans = np.asarray(seq.object_transl, np.float64)
+    trans_t, rot_t = _object_pose(seq, rot)
     moved = unsupported_frames(seq, cfg.lift, cfg.speed, cfg.angular_speed_deg)
     moved[: max(int(grasp_frame), 0)] = False
     offsets = {s: np.zeros((seq.num_frames, 3)) for s in sides}
@@ -158,8 +158,6 @@ def refine_contacts(
     outputs = seq.hand_outputs(hand_model)
     stride = max(int(cfg.vertex_stride), 1)
     base = {s: outputs[s].vertices.detach()[:, ::stride].float().contiguous() for s in sides}
-    trans_t = torch.as_tensor(trans, dtype=torch.float32)
-    rot_t = torch.as_tensor(rot, dtype=torch.float32)
     # Ask the subsample for the full count: then the whole mesh surely has it.
     needed = max(int(cfg.contact_vertices), 1)
     passes = max(int(cfg.passes), 1)
@@ -226,11 +224,8 @@ def _contact_frames(
 ) -> dict[str, np.ndarray]:
     """side -> (T,) bool: the hand (world vertices (T, V, 3) per side) touches the object
     (``needed`` vertices within the threshold)."""
-    rot = seq.object_rotations()
-    trans = np.asarray(seq.object_transl, np.float64)
+    trans_t, rot_t = _object_pose(seq)
     touch = {}
-    trans_t = torch.as_tensor(trans, dtype=torch.float32)
-    rot_t = torch.as_tensor(rot, dtype=torch.float32)
     for side, verts in hand_verts.items():
         with torch.no_grad():
             dist = sdf.query(_object_frame(verts, trans_t, rot_t)).double().numpy()
@@ -315,6 +310,16 @@ def _settle_after_release(
 def _shifted(verts: torch.Tensor, offsets: np.ndarray) -> torch.Tensor:
     """(T, V, 3) float32 vertices moved by per-frame (T, 3) offsets."""
     return verts + torch.as_tensor(offsets, dtype=torch.float32)[:, None]
+
+
+def _object_pose(
+    seq: HOISequence, rot: np.ndarray | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The object's (T, 3) translations and (T, 3, 3) rotations (object -> world; ``rot`` when
+    the caller has them already), float32."""
+    trans = torch.as_tensor(np.asarray(seq.object_transl), dtype=torch.float32)
+    rot = seq.object_rotations() if rot is None else rot
+    return trans, torch.as_tensor(rot, dtype=torch.float32)
 
 
 def _object_frame(points: torch.Tensor, trans: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:

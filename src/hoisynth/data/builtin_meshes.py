@@ -43,9 +43,8 @@ class _Archive:
     encodings of all 81 objects would take ~0.1 s)."""
 
     def __init__(self, path: Path) -> None:
-        self.path = path
-        with np.load(path, allow_pickle=False) as data:
-            self.keys = frozenset(data.files)
+        self._data = np.load(path, allow_pickle=False)  # kept open: read on demand, cached
+        self.keys = frozenset(self._data.files)
         self._cache: dict[str, np.ndarray] = {}
 
     def __contains__(self, key: str) -> bool:
@@ -56,8 +55,7 @@ class _Archive:
 
     def __getitem__(self, key: str) -> np.ndarray:
         if key not in self._cache:
-            with np.load(self.path, allow_pickle=False) as data:
-                self._cache[key] = data[key]
+            self._cache[key] = self._data[key]
         return self._cache[key]
 
 
