@@ -12,6 +12,28 @@ torch.set_num_threads(2)
 
 import pytest  # noqa: E402
 
+from hoisynth.data.grab_annotations import ENV_VAR as ANNOTATIONS_ENV  # noqa: E402
+from real_annotations import MARKER as REAL_ANNOTATIONS  # noqa: E402
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers",
+        f"{REAL_ANNOTATIONS}: checks against DiffH2O's real GRAB annotations (needs "
+        f"${ANNOTATIONS_ENV}; deselected without it)",
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Without $HOISYNTH_GRAB_ANNOTATIONS the real-annotation set is deselected (a user's clone
+    has no third-party files); with it, those tests run and fail if the folder is not there."""
+    if os.environ.get(ANNOTATIONS_ENV):
+        return
+    real = [item for item in items if item.get_closest_marker(REAL_ANNOTATIONS)]
+    if real:
+        config.hook.pytest_deselected(items=real)
+        items[:] = [item for item in items if not item.get_closest_marker(REAL_ANNOTATIONS)]
+
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):

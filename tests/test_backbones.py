@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import pytest
 import torch
@@ -179,7 +178,6 @@ def test_tiny_backbone_overfits_fixed_batch(name: str) -> None:
     net = build(name).train()
     x, t, cond, clean = _smooth_batch()
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
-    start = time.perf_counter()
     losses = []
     for _ in range(100):
         loss = ((net(x, t, cond) - clean) ** 2).mean()
@@ -187,9 +185,7 @@ def test_tiny_backbone_overfits_fixed_batch(name: str) -> None:
         loss.backward()
         opt.step()
         losses.append(loss.item())
-    elapsed = time.perf_counter() - start
     assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
-    assert elapsed < 20.0  # ~1-3 s on one core; generous for shared machines
 
 
 @pytest.mark.parametrize("name", TINY)

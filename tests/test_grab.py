@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from annotation_fixture import GRAB_FIXTURE_ANNOTATIONS, write_fake_annotations
 from grab_fixture import (
     GRAB_OFFSET,
     FakeGrab,
@@ -33,8 +34,6 @@ from hoisynth.errors import HoisynthError, MissingAssetError
 from hoisynth.hands.mano import MANOModel
 from mano_fixture import write_fake_mano_dir
 
-REPO = Path(__file__).resolve().parents[1]
-ANNOTATIONS = REPO.parent / "shared" / "data" / "diffh2o_grab"
 # Names that exist in DiffH2O's file_names.txt (ids 000075, 000001, 000746), plus one that does not.
 SEQUENCES = [
     ("s1", "mug", "drink", 1),
@@ -45,10 +44,10 @@ SEQUENCES = [
 MUG = "s1_mug_drink_1"
 
 
-def _annotation_dir() -> Path:
-    if not (ANNOTATIONS / "grab_annotations.csv").is_file():
-        pytest.fail(f"DiffH2O GRAB annotations not found at {ANNOTATIONS}")
-    return ANNOTATIONS
+@pytest.fixture(scope="module")
+def ann_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An annotation folder in DiffH2O's format for the fixture's sequences (written here)."""
+    return write_fake_annotations(tmp_path_factory.mktemp("ann"), GRAB_FIXTURE_ANNOTATIONS)
 
 
 def _one_line(exc: pytest.ExceptionInfo[BaseException]) -> str:
@@ -78,8 +77,8 @@ def mano(mano_dir: Path) -> MANOModel:
 
 
 @pytest.fixture(scope="module")
-def ann() -> GrabAnnotations:
-    return GrabAnnotations.load(_annotation_dir())
+def ann(ann_dir: Path) -> GrabAnnotations:
+    return GrabAnnotations.load(ann_dir)
 
 
 @pytest.fixture(scope="module")
@@ -309,10 +308,12 @@ def test_prepare_index_and_splits(prepared: Path) -> None:
     assert len(splits["subjects"]["train"]) == 6
 
 
-def test_rerun_skips_done_files(prepared: Path, fake: FakeGrab, mano_dir: Path) -> None:
+def test_rerun_skips_done_files(
+    prepared: Path, fake: FakeGrab, mano_dir: Path, ann_dir: Path
+) -> None:
     stamps = {p.name: p.stat().st_mtime_ns for p in prepared.glob("*.npz")}
     (prepared / "M000746.npz").unlink()
-    result = prepare_grab(fake.root, mano_dir, _annotation_dir(), prepared, progress=False)
+    result = prepare_grab(fake.root, mano_dir, ann_dir, prepared, progress=False)
     assert result.written == ["M000746.npz"]
     assert len(result.skipped) == 7
     for name, stamp in stamps.items():
@@ -422,9 +423,9 @@ def test_error_bad_arguments(small: FakeGrab, mano_dir: Path, tmp_path: Path) ->
 
 
 def test_load_attaches_texts_from_annotation_folder(
-    small: FakeGrab, mano: MANOModel, ann: GrabAnnotations
+    small: FakeGrab, mano: MANOModel, ann: GrabAnnotations, ann_dir: Path
 ) -> None:
-    seq = load_grab_sequence(small.sequences[MUG].path, small.root, mano, _annotation_dir())
+    seq = load_grab_sequence(small.sequences[MUG].path, small.root, mano, ann_dir)
     assert seq.metadata["annotation_id"] == "000075"
     assert seq.texts["simple"] == ann.by_id("000075").simple == ["the person drinks from the mug."]
     assert seq.texts["grasp"] == ann.by_id("000075").grasp

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import csv
-import os
 import re
 from pathlib import Path
 
 import pytest
 
+from annotation_fixture import GRAB_FIXTURE_ANNOTATIONS, FakeAnnotation, write_fake_annotations
 from hoisynth.data.grab_annotations import (
     ENV_VAR,
     LEVELS,
@@ -19,27 +19,26 @@ from hoisynth.data.grab_annotations import (
     parse_sequence_name,
 )
 from hoisynth.errors import AnnotationError, HoisynthError, MissingAssetError
+from real_annotations import REAL, real_annotation_dir
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-def annotation_dir() -> Path:
-    """``$HOISYNTH_GRAB_ANNOTATIONS`` or ``<repo>/../shared/data/diffh2o_grab``; fail if absent."""
-    candidates = [Path(os.environ[ENV_VAR])] if os.environ.get(ENV_VAR) else []
-    candidates.append(REPO.parent / "shared" / "data" / "diffh2o_grab")
-    for candidate in candidates:
-        if (candidate / "grab_annotations.csv").is_file():
-            return candidate
-    pytest.fail(
-        "DiffH2O GRAB annotations not found at "
-        + " or ".join(str(c) for c in candidates)
-        + f"; put DiffH2O's dataset/ files there or set {ENV_VAR}"
-    )
+# Reader tests run on a small folder in the same format that the tests write; the checks of
+# DiffH2O's real files (third-party, CC BY-NC, never copied here) are the named set
+# ``real_annotations``, run when $HOISYNTH_GRAB_ANNOTATIONS names their folder (see conftest.py).
+FAKE = [
+    *GRAB_FIXTURE_ANNOTATIONS,
+    FakeAnnotation("000000", "s1_camera_offhand_1", "The person uses their left hand to pass it."),
+    FakeAnnotation(
+        "000012", "s9_wineglass_toast_1_Retake", "The person toasts with the left hand."
+    ),
+    FakeAnnotation("000500", "s2_cylindermedium_lift", "The person lifts the medium cylinder."),
+]
 
 
-@pytest.fixture(scope="module")
-def folder() -> Path:
-    return annotation_dir()
+@pytest.fixture(scope="module", params=["fake", pytest.param("real", marks=REAL)])
+def folder(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    if request.param == "real":
+        return real_annotation_dir()
+    return write_fake_annotations(tmp_path_factory.mktemp("ann"), FAKE)
 
 
 @pytest.fixture(scope="module")
@@ -47,22 +46,33 @@ def ann(folder: Path) -> GrabAnnotations:
     return GrabAnnotations.load(folder)
 
 
+@pytest.fixture(scope="module")
+def real_folder() -> Path:
+    return real_annotation_dir()
+
+
+@pytest.fixture(scope="module")
+def real(real_folder: Path) -> GrabAnnotations:
+    return GrabAnnotations.load(real_folder)
+
+
 def swap_sides(text: str) -> str:
     # DiffH2O mirrored the texts by swapping the substrings (so "upright" -> "upleft").
     return re.sub("left|right", lambda m: "right" if m.group(0) == "left" else "left", text)
 
 
-def test_counts(ann: GrabAnnotations, folder: Path) -> None:
-    with (folder / "grab_annotations.csv").open(newline="", encoding="utf-8") as handle:
+@REAL
+def test_counts(real: GrabAnnotations, real_folder: Path) -> None:
+    with (real_folder / "grab_annotations.csv").open(newline="", encoding="utf-8") as handle:
         rows = list(csv.reader(handle))
     # The README says 1,332 rows: the file has 1,333 (its last line has no newline).
     assert len(rows) == 1333
-    assert len(ann.csv_texts) == 1333
-    assert len(ann) == 2670
-    plain = [r for r in ann if not r.mirrored]
+    assert len(real.csv_texts) == 1333
+    assert len(real) == 2670
+    plain = [r for r in real if not r.mirrored]
     assert len(plain) == 1335
-    assert sum(r.mirrored for r in ann) == 1335
-    sizes = {key: len(ann.split(*key)) for key in SPLIT_FILES}
+    assert sum(r.mirrored for r in real) == 1335
+    sizes = {key: len(real.split(*key)) for key in SPLIT_FILES}
     assert sizes == {
         ("objects", "train"): 2252,
         ("objects", "test"): 418,
@@ -70,12 +80,12 @@ def test_counts(ann: GrabAnnotations, folder: Path) -> None:
         ("subjects", "test"): 290,
     }
     names = {r.sequence_name for r in plain}
-    assert set(ann.csv_texts) <= names
-    assert names - set(ann.csv_texts) == {"s8_doorknob_use_1", "s10_doorknob_use_1"}
+    assert set(real.csv_texts) <= names
+    assert names - set(real.csv_texts) == {"s8_doorknob_use_1", "s10_doorknob_use_1"}
     numbers = {int(r.id) for r in plain}
     assert set(range(1339)) - numbers == {1292, 1299, 1302, 1323}
     orphans = {"001292", "001299", "001302", "001323"}
-    assert set(ann.orphan_text_ids) == orphans | {"M" + i for i in orphans}
+    assert set(real.orphan_text_ids) == orphans | {"M" + i for i in orphans}
 
 
 @pytest.mark.parametrize("name", ["objects", "subjects"])
@@ -88,9 +98,10 @@ def test_splits_disjoint_and_complete(ann: GrabAnnotations, name: str) -> None:
         assert partner in train
 
 
-def test_unseen_object_and_subject_splits(ann: GrabAnnotations) -> None:
-    test_objects = {ann.by_id(i).object for i in ann.split("objects", "test")}
-    train_objects = {ann.by_id(i).object for i in ann.split("objects", "train")}
+@REAL
+def test_unseen_object_and_subject_splits(real: GrabAnnotations) -> None:
+    test_objects = {real.by_id(i).object for i in real.split("objects", "test")}
+    train_objects = {real.by_id(i).object for i in real.split("objects", "train")}
     expected = {
         "apple",
         "mug",
@@ -104,8 +115,8 @@ def test_unseen_object_and_subject_splits(ann: GrabAnnotations) -> None:
     assert test_objects == expected == UNSEEN_TEST_OBJECTS
     assert not train_objects & test_objects
     assert len(train_objects) == 43
-    assert {ann.by_id(i).subject for i in ann.split("subjects", "test")} == {10}
-    assert {ann.by_id(i).subject for i in ann.split("subjects", "train")} == set(range(1, 10))
+    assert {real.by_id(i).subject for i in real.split("subjects", "test")} == {10}
+    assert {real.by_id(i).subject for i in real.split("subjects", "train")} == set(range(1, 10))
 
 
 def test_mirrored_ids_map_to_the_same_sequence(ann: GrabAnnotations) -> None:
@@ -125,48 +136,50 @@ def test_mirrored_ids_map_to_the_same_sequence(ann: GrabAnnotations) -> None:
     assert ann.by_id("M000000").description.startswith("The person uses their right hand")
 
 
-def test_every_id_has_three_levels(ann: GrabAnnotations) -> None:
-    for record in ann:
+@REAL
+def test_every_id_has_three_levels(real: GrabAnnotations) -> None:
+    for record in real:
         for level in LEVELS:
             texts = record.texts(level)
             assert texts, (record.id, level)
             assert all(re.search("[a-z]", t) and not t.endswith(" .") for t in texts)
         assert len(record.simple) == 1 and len(record.grasp) == 1
     # Templated caption + human description, except the doorknob sequences the csv lacks.
-    assert sum(len(r.detailed) for r in ann) == 2 * 2670 - 4
-    missing = ann.missing_texts()
+    assert sum(len(r.detailed) for r in real) == 2 * 2670 - 4
+    missing = real.missing_texts()
     assert set(missing) == {"000741", "M000741", "000987", "M000987"}
     assert all(levels == ["description"] for levels in missing.values())
-    assert {ann.by_id(i).file_name for i in ("000741", "000987")} == {
+    assert {real.by_id(i).file_name for i in ("000741", "000987")} == {
         "s10_doorknob_use_1",
         "s8_doorknob_use_1",
     }
 
 
-def test_text_formats(ann: GrabAnnotations, folder: Path) -> None:
+@REAL
+def test_text_formats(real: GrabAnnotations, real_folder: Path) -> None:
     simple = re.compile(r"^the person [a-z]+s (?:[a-z]+ )*the [a-z ]+\.$")
     grasp = re.compile(r"^the (?:person|human|man|woman|individual) (?:takes|grabs|grips|grasps) ")
-    for record in ann:
+    for record in real:
         assert simple.match(record.simple[0]), record.simple
         assert grasp.match(record.grasp[0]), record.grasp
         if record.description is not None:
             assert record.detailed[-1] == record.description
-    described = [r.description for r in ann if r.description is not None]
+    described = [r.description for r in real if r.description is not None]
     starts = sum(d.startswith("The person ") for d in described)
     assert 0.99 * len(described) < starts < len(described)  # a few typos ("he person")
     # Size variants read "the medium cylinder" in DiffH2O's own captions.
-    for record in ann:
+    for record in real:
         if re.fullmatch(r"(cube|cylinder|pyramid|sphere|torus)(small|medium|large)", record.object):
             assert f"the {object_display_name(record.object)}." in record.grasp[0]
     # The csv texts agree with an independent read of the file (modulo spacing).
-    with (folder / "grab_annotations.csv").open(newline="", encoding="utf-8") as handle:
+    with (real_folder / "grab_annotations.csv").open(newline="", encoding="utf-8") as handle:
         raw = dict(csv.reader(handle))
     for name, text in raw.items():
-        assert ann.by_sequence(name).csv_text == " ".join(
+        assert real.by_sequence(name).csv_text == " ".join(
             re.sub(r"\s+([.,;])", r"\1", text).split()
         )
     norm = lambda s: re.sub("[^a-z]+", " ", s.lower()).strip()  # noqa: E731
-    revised = [r for r in ann if r.csv_text and norm(r.csv_text) != norm(r.description or "")]
+    revised = [r for r in real if r.csv_text and norm(r.csv_text) != norm(r.description or "")]
     assert len(revised) == 22
 
 
@@ -238,12 +251,14 @@ def test_missing_folder_and_files(tmp_path: Path, folder: Path) -> None:
         assert name in message and "\n" not in message
 
 
-def test_environment_variable(monkeypatch: pytest.MonkeyPatch, folder: Path) -> None:
+def test_environment_variable(
+    monkeypatch: pytest.MonkeyPatch, folder: Path, ann: GrabAnnotations
+) -> None:
     monkeypatch.delenv(ENV_VAR, raising=False)
     with pytest.raises(MissingAssetError, match=ENV_VAR):
         GrabAnnotations.load()
     monkeypatch.setenv(ENV_VAR, str(folder))
-    assert len(GrabAnnotations.load()) == 2670
+    assert len(GrabAnnotations.load()) == len(ann) > 0
 
 
 def test_malformed_files(tmp_path: Path, folder: Path) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import random
 import re
 from pathlib import Path
@@ -11,7 +10,6 @@ import numpy as np
 import pytest
 
 from hoisynth.data.grab_annotations import (
-    ENV_VAR,
     UNSEEN_TEST_OBJECTS,
     GrabAnnotations,
     object_display_name,
@@ -27,28 +25,15 @@ from hoisynth.data.texts import (
     phrase_counts,
 )
 from hoisynth.errors import AnnotationError
+from real_annotations import REAL, real_annotation_dir
 
 REPO = Path(__file__).resolve().parents[1]
 OTHER = {"right": "left", "left": "right"}
 
 
-def annotation_dir() -> Path:
-    """``$HOISYNTH_GRAB_ANNOTATIONS`` or ``<repo>/../shared/data/diffh2o_grab``; fail if absent."""
-    candidates = [Path(os.environ[ENV_VAR])] if os.environ.get(ENV_VAR) else []
-    candidates.append(REPO.parent / "shared" / "data" / "diffh2o_grab")
-    for candidate in candidates:
-        if (candidate / "grab_annotations.csv").is_file():
-            return candidate
-    pytest.fail(
-        "DiffH2O GRAB annotations not found at "
-        + " or ".join(str(c) for c in candidates)
-        + f"; put DiffH2O's dataset/ files there or set {ENV_VAR}"
-    )
-
-
 @pytest.fixture(scope="module")
 def ann() -> GrabAnnotations:
-    return GrabAnnotations.load(annotation_dir())
+    return GrabAnnotations.load(real_annotation_dir())
 
 
 def plan_for(action: str, hand: str) -> list[tuple[str, str | None, str | None]]:
@@ -229,6 +214,7 @@ HAND_LABELLED = {
 }
 
 
+@REAL
 def test_parse_hands_on_hand_labelled_grab_sentences(ann: GrabAnnotations) -> None:
     agree = 0
     for name, hands in HAND_LABELLED.items():
@@ -238,6 +224,7 @@ def test_parse_hands_on_hand_labelled_grab_sentences(ann: GrabAnnotations) -> No
     assert agree == len(HAND_LABELLED)
 
 
+@REAL
 def test_parse_hands_swaps_on_mirrored_descriptions(ann: GrabAnnotations) -> None:
     swap = {"right": "left", "left": "right", "both": "both", None: None}
     counts = {"right": 0, "left": 0, "both": 0, None: 0}
@@ -270,6 +257,7 @@ def test_parse_hands_on_own_sentences() -> None:
         assert parse_hands_from_text(text) == hands, text
 
 
+@REAL
 def test_parse_action_on_grab_labels(ann: GrabAnnotations) -> None:
     # DiffH2O's simple captions come from GRAB's action labels: offhand is a hand-to-hand pass,
     # GRAB's pass is handing to someone.
@@ -281,6 +269,7 @@ def test_parse_action_on_grab_labels(ann: GrabAnnotations) -> None:
     assert parse_action_from_text("The person waves.") is None
 
 
+@REAL
 def test_no_generated_sentence_copies_a_test_object_sentence(ann: GrabAnnotations) -> None:
     def norm(text: str) -> str:
         return re.sub(r"[^a-z]+", " ", text.lower()).strip()
@@ -303,6 +292,7 @@ def test_no_generated_sentence_copies_a_test_object_sentence(ann: GrabAnnotation
     assert not produced & held_out
 
 
+@REAL
 def test_style_claims_hold_on_training_descriptions(ann: GrabAnnotations) -> None:
     train = set(ann.split("objects", "train"))
     sentences = [r.csv_text for r in ann if r.id in train and r.csv_text]
