@@ -1,6 +1,8 @@
-"""The shipped arrays of the built-in objects (meshes, SDF grids, BPS codes) are what building
-them gives, are only used for the exact mesh they were made from, and keep generation from a
-built-in object free of the slow mesh libraries; plus the scipy-free helpers that path uses."""
+"""The shipped arrays of the built-in objects (meshes, SDF grids, BPS codes): the meshes are the
+built-in objects everywhere (data, training, generation) and have the geometry the builders give
+with the installed libraries, the encodings are what computing gives, are only used for the exact
+mesh they were made from and are used for the meshes the pipeline works on, and generation from a
+built-in object stays free of the slow mesh libraries; plus the scipy-free helpers that path uses."""
 
 from __future__ import annotations
 
@@ -12,17 +14,94 @@ import pytest
 import torch
 
 from hoisynth.data import builtin_meshes as bm
-from hoisynth.data.objects import list_builtin_objects
+from hoisynth.data.objects import OBJECT_FAMILIES, builtin_object, list_builtin_objects
+from hoisynth.geometry.mesh import ObjectMesh
+
+ALL_NAMES = list_builtin_objects()
 
 
-def test_shipped_meshes_are_the_procedural_meshes() -> None:
-    built = bm.builtin_mesh_arrays()  # all 81 objects, ~1 s
-    assert sorted({k.split("/")[0] for k in built}) == sorted(list_builtin_objects())
-    for key, value in built.items():
-        np.testing.assert_array_equal(bm._archive(bm.MESH_ASSET)[key], value, err_msg=key)
-    mesh = bm.load_builtin_mesh("mug_medium")
-    assert mesh is not None and mesh.name == "mug_medium" and mesh.volume > 0
+def test_the_builtin_objects_are_the_shipped_meshes() -> None:
+    assert sorted({k.split("/")[0] for k in bm._archive(bm.MESH_ASSET).keys}) == sorted(ALL_NAMES)
+    for name in ALL_NAMES:
+        obj = builtin_object(name)  # seed 0: what data synth, training and generation use
+        shipped = bm.load_builtin_mesh(name)
+        assert obj.shipped and shipped is not None and shipped.name == name, name
+        np.testing.assert_array_equal(obj.mesh.vertices, shipped.vertices, err_msg=name)
+        np.testing.assert_array_equal(obj.mesh.faces, shipped.faces, err_msg=name)
+        assert obj.to_object_mesh().fingerprint == shipped.fingerprint, name
+        # The grasp regions are the builder's, in the same frame as the shipped mesh.
+        built = builtin_object(name, procedural=True)
+        assert not built.shipped and [g.kind for g in obj.grasp_regions] == [
+            g.kind for g in built.grasp_regions
+        ]
+        for a, b in zip(obj.grasp_regions, built.grasp_regions, strict=True):
+            np.testing.assert_allclose(a.center, b.center, rtol=0, atol=1e-6, err_msg=name)
+            np.testing.assert_array_equal(a.axis, b.axis)
     assert bm.load_builtin_mesh("no_such_object") is None
+    assert not builtin_object("mug_small", seed=1).shipped  # other seeds are built
+
+
+def _geometry_mismatch(reference: ObjectMesh, other: ObjectMesh, points: int = 1500) -> list[str]:
+    """How ``other`` departs from ``reference`` beyond a re-triangulation (empty: it does not):
+    volume within 1%, bounding box within 0.5 mm, both surfaces within 1 mm of each other on
+    sampled points (the symmetric Hausdorff distance of the samples), a closed solid."""
+    problems = []
+    tm = other.trimesh
+    if not (tm.is_watertight and tm.is_winding_consistent and other.volume > 0):
+        problems.append("not a closed, outward solid")
+    if abs(other.volume / reference.volume - 1.0) > 0.01:
+        problems.append(f"volume {other.volume:.4e} vs {reference.volume:.4e}")
+    box = float(np.abs(other.bounds - reference.bounds).max())
+    if box > 0.5e-3:
+        problems.append(f"bounding box moved {box * 1e3:.2f} mm")
+    a, _ = reference.sample_surface(points, seed=0)
+    b, _ = other.sample_surface(points, seed=1)
+    far = max(float(other.unsigned_distance(a).max()), float(reference.unsigned_distance(b).max()))
+    if far > 1e-3:
+        problems.append(f"surfaces {far * 1e3:.2f} mm apart")
+    return problems
+
+
+@pytest.mark.parametrize("family", list(OBJECT_FAMILIES))
+def test_builders_give_the_shipped_geometry_with_the_installed_libraries(family: str) -> None:
+    # Rebuilt with this trimesh/manifold3d the triangulation may differ; the shape may not.
+    for size in OBJECT_FAMILIES[family].sizes:
+        name = f"{family}_{size}"
+        built = builtin_object(name, procedural=True).to_object_mesh()
+        assert _geometry_mismatch(bm.load_builtin_mesh(name), built) == [], name
+
+
+def test_the_geometry_check_tells_a_moved_shape_from_a_retriangulation() -> None:
+    shipped = bm.load_builtin_mesh("mug_medium")
+    # Another triangulation of the same surface (every edge split: 4x the faces) passes ...
+    fine = shipped.trimesh.subdivide()
+    assert len(fine.faces) == 4 * len(shipped.faces)
+    assert _geometry_mismatch(shipped, ObjectMesh(fine.vertices, fine.faces, "mug")) == []
+    # ... a shape change of the size a builder edit makes fails (radius, handle: seed 1's draw),
+    other = builtin_object("mug_medium", seed=1).to_object_mesh()
+    assert _geometry_mismatch(shipped, other)
+    # ... and so does a 1 mm offset of part of the surface (the top 2 cm of the mug raised).
+    v = shipped.vertices.copy()
+    v[v[:, 2] > v[:, 2].max() - 0.02, 2] += 1e-3
+    assert any(
+        "bounding box" in p for p in _geometry_mismatch(shipped, ObjectMesh(v, shipped.faces))
+    )
+
+
+@pytest.mark.parametrize("name", ["mug_medium", "bowl_large", "stapler_small", "headphones_medium"])
+def test_the_pipeline_uses_the_shipped_encodings_of_builtin_objects(name: str) -> None:
+    """The fast path on this install: the mesh the pipeline and the data generator place on the
+    table is the one the shipped SDF grid and BPS code were computed from."""
+    from hoisynth.geometry.bps import BPSBasis
+    from hoisynth.pipeline import DEFAULT_MODEL_DIR, _object_mesh, rest_on_table
+    from hoisynth.refine import RefineConfig, grid_padding
+
+    cfg = RefineConfig()
+    basis = BPSBasis.load(DEFAULT_MODEL_DIR / "bps.npz")
+    for mesh in (_object_mesh(name), builtin_object(name).to_object_mesh()):
+        placed = rest_on_table(mesh)
+        assert bm.shipped_sdf(placed, cfg.grid_resolution, grid_padding(cfg)) is not None, name
+        assert bm.shipped_bps_code(placed, basis) is not None, name
 
 
 @pytest.mark.parametrize("name", ["mug_medium", "torus_large", "elephant_small"])

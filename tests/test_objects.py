@@ -191,7 +191,29 @@ def test_revolve_guard_rejects_a_self_intersecting_profile() -> None:
 
 
 def test_to_object_mesh_wraps_lazily() -> None:
-    mesh_mod = pytest.importorskip("hoisynth.geometry.mesh")
+    from hoisynth.geometry.mesh import ObjectMesh
+
     wrapped = _obj("can_small").to_object_mesh()
-    assert isinstance(wrapped, mesh_mod.ObjectMesh)
+    assert isinstance(wrapped, ObjectMesh)
     assert wrapped.name == "can_small"
+
+
+def test_seed_zero_is_the_shipped_mesh_and_other_seeds_are_built() -> None:
+    from hoisynth.data.builtin_meshes import load_builtin_mesh
+
+    shipped = load_builtin_mesh("mug_small")
+    obj = O.make_object("mug", "small")
+    assert obj.shipped and obj.seed == O.CANONICAL_SEED == 0
+    assert np.array_equal(obj.mesh.vertices, shipped.vertices)
+    assert obj.to_object_mesh().fingerprint == shipped.fingerprint
+    built = O.make_object("mug", "small", procedural=True)
+    assert not built.shipped and built.mesh.is_watertight
+    seeded = O.make_object("mug", "small", seed=2)
+    assert not seeded.shipped and seeded.seed == 2
+    assert not np.allclose(seeded.mesh.bounds, obj.mesh.bounds)
+    # An edited copy of a shipped mesh is wrapped as what it now is, not as the shipped arrays.
+    obj.mesh.apply_translation([0.0, 0.0, 0.01])
+    moved = obj.to_object_mesh()
+    assert moved.fingerprint != shipped.fingerprint
+    assert moved.bounds[0, 2] == pytest.approx(0.01)
+    assert O.make_object("mug", "small").to_object_mesh().fingerprint == shipped.fingerprint

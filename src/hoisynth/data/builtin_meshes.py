@@ -11,11 +11,22 @@ libigl for the distance queries) and ~0.1 s of queries, a third of the 2-second 
   resolution and padding) and BPS code (the shipped model's basis), of the object as the
   pipeline places it (:func:`hoisynth.pipeline.rest_on_table`).
 
+The shipped meshes *are* the built-in objects: :func:`hoisynth.data.objects.builtin_object`
+returns them for seed 0, so the synthetic data, training and generation use the same arrays on
+every install, whatever trimesh/manifold3d re-triangulate (only other seeds are built there).
+
 Every encoding is stored with the key of what it was computed from (mesh fingerprint,
 resolution and padding, or basis points), and is only used when the key matches: a changed mesh,
-basis or setting silently falls back to computing. A test rebuilds the objects and the encodings
-and checks the shipped arrays against them, so a change of a builder cannot leave them stale.
-Rewrite both files with :func:`write_builtin_assets`.
+basis or setting silently falls back to computing. Tests check that the encodings equal computed
+ones, and that rebuilding every object with the installed libraries gives the shipped meshes'
+*geometry* (volume, bounding box, surface distance; not the triangulation), so a change of a
+builder cannot leave them stale.
+
+Regenerating the assets is a deliberate maintainer step, :func:`write_builtin_assets`: after the
+refinement's grid settings or the shipped model's basis changed it recomputes the encodings of the
+shipped meshes; only after a builder changed does it rebuild the meshes (``rebuild_meshes=True``),
+with the installed libraries, which changes their arrays (and fingerprints) even where the shapes
+did not change; the shipped model was trained on the old ones.
 """
 
 from __future__ import annotations
@@ -125,12 +136,13 @@ def _float32_tensor(values: np.ndarray):  # noqa: ANN201 - torch.Tensor
 
 # ---------------------------------------------------------------------------- writing
 def builtin_mesh_arrays() -> dict[str, np.ndarray]:
-    """Build every built-in object (seed 0) and return the arrays :data:`MESH_ASSET` stores."""
+    """Build every built-in object (seed 0) with the installed libraries (not the shipped
+    meshes) and return the arrays :data:`MESH_ASSET` stores."""
     from hoisynth.data.objects import builtin_object, list_builtin_objects
 
     arrays: dict[str, np.ndarray] = {}
     for name in list_builtin_objects():
-        mesh = builtin_object(name).to_object_mesh()
+        mesh = builtin_object(name, procedural=True).to_object_mesh()
         arrays[f"{name}/vertices"] = np.asarray(mesh.vertices, dtype=np.float64)
         arrays[f"{name}/faces"] = np.asarray(mesh.faces, dtype=np.int32)
     return arrays
@@ -160,10 +172,19 @@ def builtin_encoding_arrays(
     return arrays
 
 
-def write_builtin_assets(model: str | Path = "default") -> tuple[Path, Path]:
-    """Rewrite :data:`MESH_ASSET` and :data:`ENCODING_ASSET` (after a builder, the refinement's
-    grid settings or the shipped model's basis changed):
-    ``python -c "from hoisynth.data.builtin_meshes import write_builtin_assets as w; w()"``."""
+def write_builtin_assets(
+    model: str | Path = "default", *, rebuild_meshes: bool = False
+) -> tuple[Path, Path]:
+    """Rewrite :data:`ENCODING_ASSET` (and, with ``rebuild_meshes``, :data:`MESH_ASSET`): a
+    maintainer's step, see the module doc.
+
+    - the refinement's grid settings or the shipped model's basis changed: the shipped meshes are
+      kept and only the encodings are recomputed,
+      ``python -c "from hoisynth.data.builtin_meshes import write_builtin_assets as w; w()"``;
+    - a builder changed: ``w(rebuild_meshes=True)`` also rebuilds every mesh with the installed
+      libraries. The new arrays become the built-in objects (seed 0) of every install; data
+      generated and models trained before used the old ones.
+    """
     from hoisynth.geometry.bps import BPSBasis
     from hoisynth.pipeline import DEFAULT_MODEL_DIR
     from hoisynth.refine import RefineConfig, grid_padding
@@ -171,10 +192,18 @@ def write_builtin_assets(model: str | Path = "default") -> tuple[Path, Path]:
     root = DEFAULT_MODEL_DIR if str(model) == "default" else Path(model)
     basis = BPSBasis.load(root / "bps.npz")
     cfg = RefineConfig()
-    meshes = builtin_mesh_arrays()
+    shipped = _archive(MESH_ASSET)
+    if rebuild_meshes or shipped is None:
+        meshes = builtin_mesh_arrays()
+    else:
+        meshes = {key: np.array(shipped[key]) for key in sorted(shipped.keys)}
     encodings = builtin_encoding_arrays(meshes, basis, cfg.grid_resolution, grid_padding(cfg))
     _ASSETS.mkdir(parents=True, exist_ok=True)
-    atomic_save_npz(MESH_ASSET, **meshes)
+    if rebuild_meshes or shipped is None:
+        atomic_save_npz(MESH_ASSET, **meshes)
     atomic_save_npz(ENCODING_ASSET, **encodings)
     _archive.cache_clear()
+    from hoisynth.data.objects import _shipped_cached
+
+    _shipped_cached.cache_clear()
     return MESH_ASSET, ENCODING_ASSET

@@ -15,6 +15,17 @@ Conventions (all builders, all sizes):
 
 Booleans (the hollow mug, unions of parts) use the ``manifold3d`` engine through trimesh.
 
+**Seed 0 is the shipped mesh.** The triangulation a boolean returns depends on the trimesh and
+manifold3d versions (same surface, other vertices: e.g. ``mug_small`` has 484 vertices with the
+versions that wrote the assets and 466 with trimesh 5.2.5 / manifold3d 4.0.0). So for the
+canonical seed 0, :func:`make_object` and :func:`builtin_object` return the arrays shipped in
+``assets/objects/builtin_meshes.npz`` (:mod:`hoisynth.data.builtin_meshes`), with the builder's
+grasp regions: every install generates data, trains and generates from the same geometry, and the
+shipped SDF grids and BPS codes (keyed by the mesh arrays) apply. Other seeds are built here; their
+triangulation (not their shape) can vary with the library versions. ``procedural=True`` builds
+seed 0 too (what :func:`hoisynth.data.builtin_meshes.write_builtin_assets` and the test that
+compares the shipped meshes with the builders use).
+
 The registry :data:`OBJECT_FAMILIES` maps family names to :class:`FamilySpec`; objects are named
 ``"<family>_<size>"`` (for example ``"mug_medium"``, ``"wine_glass_small"``), see
 :func:`list_builtin_objects`, :func:`builtin_object` and :func:`make_object`.
@@ -117,6 +128,7 @@ class ProceduralObject:
         grasp_regions: coarse grasp hints in the mesh frame.
         two_handed: the family is two-handed or ``size_m >= TWO_HANDED_SIZE_M``.
         seed: the seed of the shape variation.
+        shipped: the mesh is the shipped one (seed 0), not built with the installed libraries.
     """
 
     name: str
@@ -127,11 +139,26 @@ class ProceduralObject:
     grasp_regions: list[GraspRegion] = field(default_factory=list)
     two_handed: bool = False
     seed: int = 0
+    shipped: bool = False
 
     def to_object_mesh(self) -> ObjectMesh:
-        """Wrap the mesh in :class:`hoisynth.geometry.mesh.ObjectMesh` (imported lazily)."""
+        """Wrap the mesh in :class:`hoisynth.geometry.mesh.ObjectMesh` (imported lazily).
+
+        An unmodified shipped mesh gives exactly :func:`~hoisynth.data.builtin_meshes.
+        load_builtin_mesh`'s arrays (same fingerprint, so the shipped SDF grid and BPS code apply).
+        """
         from hoisynth.geometry.mesh import ObjectMesh
 
+        if self.shipped:
+            from hoisynth.data.builtin_meshes import load_builtin_mesh
+
+            ref = load_builtin_mesh(self.name)
+            if (
+                ref is not None
+                and np.array_equal(ref.vertices, self.mesh.vertices)
+                and np.array_equal(ref.faces, self.mesh.faces)
+            ):
+                return ref
         return ObjectMesh.from_trimesh(self.mesh, name=self.name)
 
 
@@ -873,19 +900,50 @@ def _seed_for(family: str, size_name: str, seed: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), key])
 
 
+CANONICAL_SEED = 0
+"""The seed whose meshes ship in the package (the built-in objects proper)."""
+
+
 @functools.lru_cache(maxsize=512)
 def _build_cached(family: str, size_name: str, seed: int) -> trimesh.Trimesh:
+    """Run the builder with the installed trimesh/manifold3d (every seed, seed 0 included)."""
     spec = OBJECT_FAMILIES[family]
     return spec.builder(spec.sizes[size_name], _seed_for(family, size_name, seed))
 
 
-def make_object(family: str, size: str = "medium", seed: int = 0) -> ProceduralObject:
-    """Build one procedural object.
+@functools.lru_cache(maxsize=128)
+def _shipped_cached(family: str, size_name: str) -> trimesh.Trimesh | None:
+    """The shipped seed-0 mesh with the builder's grasp regions (None if not shipped).
+
+    The regions come from the builder's rng draws and part placement, moved into the final frame
+    by :func:`_finish`'s scale and offset. That frame is defined by the mesh's bounding box (size,
+    centred on the z axis, base at 0), which a boolean's re-triangulation does not move (the extreme
+    vertices are the primitives' own: 0 difference over the 81 objects between the versions that
+    wrote the assets and trimesh 5.2.5 / manifold3d 4.0.0), so they fit the shipped mesh.
+    """
+    from hoisynth.data.builtin_meshes import load_builtin_mesh
+
+    shipped = load_builtin_mesh(f"{family}_{size_name}")
+    if shipped is None:
+        return None
+    built = _build_cached(family, size_name, CANONICAL_SEED)
+    mesh = trimesh.Trimesh(np.array(shipped.vertices), np.array(shipped.faces), process=False)
+    mesh.metadata["grasp_regions"] = built.metadata["grasp_regions"]
+    return mesh
+
+
+def make_object(
+    family: str, size: str = "medium", seed: int = 0, *, procedural: bool = False
+) -> ProceduralObject:
+    """One built-in object: the shipped mesh for seed 0, otherwise built (see the module doc).
 
     Args:
         family: a key of :data:`OBJECT_FAMILIES`.
         size: ``"small"``, ``"medium"`` or ``"large"``.
-        seed: seed of the small random shape variation (same seed, same mesh).
+        seed: seed of the small random shape variation (same seed, same mesh). Seed 0
+            (:data:`CANONICAL_SEED`) is the mesh shipped in the package.
+        procedural: build the mesh with the installed libraries even for seed 0 (to regenerate
+            or check the shipped assets).
 
     Returns:
         A :class:`ProceduralObject`; its mesh is a fresh copy the caller may modify.
@@ -901,7 +959,10 @@ def make_object(family: str, size: str = "medium", seed: int = 0) -> ProceduralO
         )
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise HoisynthError(f"object seed must be a non-negative integer, got {seed!r}")
-    cached = _build_cached(family, size, int(seed))
+    cached = None if procedural or seed != CANONICAL_SEED else _shipped_cached(family, size)
+    shipped = cached is not None
+    if cached is None:
+        cached = _build_cached(family, size, int(seed))
     mesh = cached.copy()
     # Copy the region arrays too: callers must not be able to edit the cached object.
     regions = [
@@ -919,6 +980,7 @@ def make_object(family: str, size: str = "medium", seed: int = 0) -> ProceduralO
         grasp_regions=regions,
         two_handed=spec.two_handed or size_m >= TWO_HANDED_SIZE_M,
         seed=int(seed),
+        shipped=shipped,
     )
 
 
@@ -935,10 +997,11 @@ def parse_object_name(name: str) -> tuple[str, str]:
     )
 
 
-def builtin_object(name: str, seed: int = 0) -> ProceduralObject:
-    """Build a built-in object by name, e.g. ``builtin_object("mug_medium")``."""
+def builtin_object(name: str, seed: int = 0, *, procedural: bool = False) -> ProceduralObject:
+    """A built-in object by name, e.g. ``builtin_object("mug_medium")``: the shipped mesh for
+    seed 0 (unless ``procedural``), see :func:`make_object`."""
     family, size = parse_object_name(name)
-    return make_object(family, size, seed)
+    return make_object(family, size, seed, procedural=procedural)
 
 
 # ----------------------------------------------------------------------------------------------
