@@ -352,12 +352,14 @@ def test_error_non_manifold_edge() -> None:
 
 
 def test_error_millimetres_and_too_small(tmp_path) -> None:
+    from hoisynth.geometry.mesh_import import import_mesh
+
     path = tmp_path / "mug_mm.stl"
     trimesh.creation.box(extents=BOX_EXTENTS * 1000).export(path)
-    with pytest.raises(MeshError) as e:
-        ObjectMesh.load(path)  # units="auto" must not rescale silently
-    msg = _one_line_error(e)
-    assert "looks like millimetres or centimetres; pass units='mm'" in msg
+    # 80 file units: 80 m, 80 cm (too large) or 8 cm: only millimetres give a graspable size.
+    imported = import_mesh(path)
+    assert imported.report.units == "mm" and imported.report.units_auto
+    np.testing.assert_allclose(imported.mesh.extents, BOX_EXTENTS, rtol=1e-6)
     mesh = ObjectMesh.load(path, units="mm")
     np.testing.assert_allclose(mesh.extents, BOX_EXTENTS, rtol=1e-6)
     cm = tmp_path / "mug_cm.obj"
@@ -365,7 +367,16 @@ def test_error_millimetres_and_too_small(tmp_path) -> None:
     np.testing.assert_allclose(ObjectMesh.load(cm, units="cm").extents, BOX_EXTENTS, rtol=1e-9)
     with pytest.raises(MeshError) as e:
         ObjectMesh.load(path, units="m")
-    assert "check the units" in _one_line_error(e)
+    msg = _one_line_error(e)
+    assert "is 80 m across (largest extent) with --units m, more than a graspable" in msg
+    assert "pass --units mm (8 cm) or --scale 0.0015 (a 12 cm object)" in msg
+    # 40 file units are 40 cm or 4 cm: auto refuses to guess and names both units.
+    both = tmp_path / "cube40.stl"
+    trimesh.creation.box(extents=[40.0, 40.0, 40.0]).export(both)
+    with pytest.raises(MeshError) as e:
+        ObjectMesh.load(both)
+    assert "40 cm in cm or 4 cm in mm, both graspable" in _one_line_error(e)
+    assert "--units cm or --units mm" in str(e.value)
     tiny = trimesh.creation.icosphere(2, radius=0.001)
     with pytest.raises(MeshError) as e:
         ObjectMesh.from_trimesh(tiny)

@@ -290,21 +290,87 @@ def hands_poses() -> None:
 
 
 # ---------------------------------------------------------------- meshes and objects
+UnitsOption = Annotated[
+    str,
+    typer.Option(
+        "--units",
+        help="Unit of a mesh file's coordinates: auto (the one of m/cm/mm giving a graspable "
+        "3-60 cm object), m, cm or mm.",
+    ),
+]
+ScaleOption = Annotated[
+    float | None,
+    typer.Option("--scale", help="Factor applied to a mesh file after --units (e.g. 0.05)."),
+]
+UpOption = Annotated[
+    str, typer.Option("--up", help="Up axis of a mesh file: z, or y (glTF, many .obj exports).")
+]
+RepairOption = Annotated[
+    bool,
+    typer.Option(
+        "--repair", help="Close an open or non-manifold mesh file (hole filling, else remeshing)."
+    ),
+]
+
+
+def _mesh_options(units: str, scale: float | None, up: str, repair: bool):  # noqa: ANN202
+    from hoisynth.geometry.mesh_import import MeshImportOptions
+
+    return MeshImportOptions(units=units, scale=scale, up=up, repair=repair)  # type: ignore[arg-type]
+
+
+def _import_objects(names: list[str], options) -> dict:  # noqa: ANN001
+    """Each mesh file among ``names`` imported once (with a line on what was done), built-in
+    names kept as they are: ``{name: ObjectMesh or name}``."""
+    from hoisynth.geometry.mesh import SUPPORTED_SUFFIXES
+    from hoisynth.geometry.mesh_import import import_mesh
+
+    objects: dict = {}
+    for name in dict.fromkeys(names):
+        if Path(name).suffix.lower() not in SUPPORTED_SUFFIXES:
+            if not options.is_default:
+                raise HoisynthError(
+                    f"--units/--scale/--up/--repair apply to mesh files; '{name}' is a built-in "
+                    "object (metres, z-up, closed): drop them or pass a mesh file"
+                )
+            objects[name] = name
+            continue
+        imported = import_mesh(name, options)
+        report = imported.report
+        if (report.units_auto and report.units != "m") or report.scale != 1 or report.up != "z":
+            typer.echo(f"{Path(name).name}: {report.describe()}", err=True)
+        if report.repair:
+            typer.echo(f"{Path(name).name}: repaired: {report.repair}", err=True)
+        for note in report.notes:
+            typer.echo(f"{Path(name).name}: note: {note}", err=True)
+        objects[name] = imported.mesh
+    return objects
+
+
 @mesh_app.command("check")
 @user_errors
 def mesh_check(
     path: Annotated[Path, typer.Argument(help="Mesh file (.obj, .ply, .stl, .glb).")],
-    units: Annotated[str, typer.Option(help="auto, m, cm or mm.")] = "auto",
+    units: UnitsOption = "auto",
+    scale: ScaleOption = None,
+    up: UpOption = "z",
+    repair: RepairOption = False,
 ) -> None:
-    """Load and validate an object mesh; print its size and triangle count."""
-    from hoisynth.geometry.mesh import ObjectMesh
+    """Load and validate an object mesh: size, units, up axis, watertightness (and repair)."""
+    from hoisynth.geometry.mesh_import import import_mesh
 
-    mesh = ObjectMesh.load(path, units=units)
+    imported = import_mesh(path, _mesh_options(units, scale, up, repair))
+    mesh, report = imported.mesh, imported.report
     ext = ", ".join(f"{e * 100:.1f}" for e in mesh.extents)
+    if report.repair:
+        typer.echo(f"repaired: {report.repair}")
     typer.echo(
         f"ok: {path.name}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces, "
-        f"extents ({ext}) cm, volume {mesh.volume * 1e6:.1f} cm^3, watertight"
+        f"extents ({ext}) cm, volume {mesh.volume * 1e6:.1f} cm^3, watertight; "
+        f"{report.describe()}"
     )
+    for note in report.notes:
+        typer.echo(f"note: {note}")
 
 
 @objects_app.command("list")
@@ -635,6 +701,10 @@ def generate(
         str,
         typer.Option("--object", help="Mesh file (.obj/.ply/.stl/.glb) or built-in object name."),
     ] = "mug_medium",
+    units: UnitsOption = "auto",
+    scale: ScaleOption = None,
+    up: UpOption = "z",
+    repair: RepairOption = False,
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the samples.")] = Path("out"),
     num_samples: Annotated[int, typer.Option(help="Samples per prompt.")] = 1,
     seed: Annotated[int, typer.Option(help="Random seed (same seed, same motion).")] = 0,
@@ -685,13 +755,17 @@ def generate(
             'give a prompt, e.g. hoisynth generate "The person lifts the mug." --out DIR'
         )
     jobs = _read_prompts(prompts) if prompts else [(text, None)]
+    # Mesh files are imported (and refused, with the fix) before the model is loaded.
+    objects = _import_objects(
+        [obj or object_ for _, obj in jobs], _mesh_options(units, scale, up, repair)
+    )
     reference = None
     if grasp_ref == "synth":
         from hoisynth.data.texts import parse_hands_from_text
 
         named = parse_hands_from_text(jobs[0][0]) or "right"
         sides = ("right", "left") if named == "both" else (named,)
-        reference = GraspReference.synthesize(jobs[0][1] or object_, sides)
+        reference = GraspReference.synthesize(objects[jobs[0][1] or object_], sides)
     elif grasp_ref:
         reference = GraspReference.load(grasp_ref)
     t0 = time.perf_counter()
@@ -706,7 +780,9 @@ def generate(
     results = []
     for k, (prompt, obj) in enumerate(jobs):
         t1 = time.perf_counter()
-        seqs = pipe.generate(prompt, obj or object_, num_samples, seed + k, config, reference)
+        seqs = pipe.generate(
+            prompt, objects[obj or object_], num_samples, seed + k, config, reference
+        )
         results.append((prompt, obj or object_, seqs, time.perf_counter() - t1))
     # Everything is generated and validated before the first file is written.
     summary = {"checkpoint": checkpoint, "model_load_seconds": round(load_s, 3), "prompts": []}

@@ -29,6 +29,8 @@ from hoisynth.errors import MeshError
 if TYPE_CHECKING:  # imported where needed: trimesh and scipy take ~0.5 s to import
     import trimesh
 
+    from hoisynth.geometry.mesh_import import MeshImportOptions
+
 #: The libigl module once imported, None without libigl (tests set None to use the fallback).
 #: Imported on the first query, not with this module: it costs ~0.15 s (it loads scipy.sparse),
 #: which a built-in object with shipped encodings never needs.
@@ -47,6 +49,9 @@ def _igl_module() -> Any:
 
 
 Units = Literal["auto", "m", "mm", "cm"]
+
+#: Which file axis points up: ``"z"`` (hoisynth's world) or ``"y"`` (glTF, many .obj exports).
+UpAxis = Literal["z", "y"]
 
 #: File suffixes :meth:`ObjectMesh.load` accepts.
 SUPPORTED_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
@@ -155,6 +160,70 @@ def _repair(tm: trimesh.Trimesh) -> trimesh.Trimesh:
     return tm
 
 
+def _checked_arrays(
+    vertices: Any, faces: Any, name: str, max_faces: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) float64 vertices and (F, 3) int64 faces, or a :class:`MeshError` saying what is wrong."""
+    try:
+        v = np.array(vertices, dtype=np.float64)
+        f = np.array(faces)
+    except (TypeError, ValueError) as exc:
+        raise MeshError(
+            f"mesh '{name}' arrays are not numeric ({_one_line(exc)}); "
+            "pass (V, 3) vertices and (F, 3) integer faces"
+        ) from None
+    if v.size == 0 or f.size == 0:
+        raise MeshError(
+            f"mesh '{name}' is empty ({len(v)} vertices, {len(f)} faces); "
+            "check that the file contains a triangle mesh"
+        )
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise MeshError(
+            f"mesh '{name}' has vertices {v.shape} and faces {f.shape}; "
+            "pass (V, 3) vertices and (F, 3) triangles (triangulate polygons first)"
+        )
+    if not np.issubdtype(f.dtype, np.integer):
+        if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
+            raise MeshError(f"mesh '{name}' faces are not integers; pass integer indices")
+    f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= len(v):
+        raise MeshError(
+            f"mesh '{name}' faces index vertices outside 0..{len(v) - 1}; "
+            "fix the face indices (they are 0-based)"
+        )
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        raise MeshError(
+            f"mesh '{name}' has NaN/inf coordinates in {int(bad.sum())} of {len(v)} vertices; "
+            "remove or fix them in a mesh editor"
+        )
+    if len(f) > max_faces:
+        raise MeshError(
+            f"mesh '{name}' has {len(f)} faces, more than max_faces={max_faces}; simplify "
+            f"it to at most {max_faces} faces, e.g. with trimesh's "
+            "simplify_quadric_decimation, Blender's Decimate modifier or MeshLab's "
+            "Quadric Edge Collapse (or raise max_faces)"
+        )
+    return v, f
+
+
+def _cleaned_trimesh(v: np.ndarray, f: np.ndarray, name: str, repair: bool) -> trimesh.Trimesh:
+    """Welded (and with ``repair`` lightly repaired) trimesh of checked arrays."""
+    import trimesh
+
+    tm = trimesh.Trimesh(v, f, process=False)
+    # Always weld coincident vertices: STL/GLB store triangles separately and would
+    # otherwise never be watertight. This only changes connectivity, not geometry.
+    tm.merge_vertices()
+    if repair:
+        tm = _repair(tm)
+    if len(tm.faces) == 0:
+        raise MeshError(
+            f"mesh '{name}' has only degenerate faces; export a mesh with real triangles"
+        )
+    return tm
+
+
 class ObjectMesh:
     """A closed, outward-oriented triangle mesh in metres.
 
@@ -187,23 +256,40 @@ class ObjectMesh:
     def load(
         cls,
         path: str | Path,
+        options: MeshImportOptions | None = None,
         *,
-        units: Units = "auto",
-        repair: bool = True,
-        max_faces: int = 200_000,
+        units: Units | None = None,
+        scale: float | None = None,
+        up: UpAxis | None = None,
+        repair: bool | None = None,
+        max_faces: int | None = None,
     ) -> ObjectMesh:
         """Read a .obj/.ply/.stl/.glb (also .gltf/.off) file; scene parts are merged into one mesh.
 
+        The file's coordinates are converted to metres (``units``, ``scale``), turned z-up
+        (``up``) and checked to be a graspable size (:data:`~hoisynth.geometry.mesh_import.
+        GRASPABLE_MIN_M` to ``GRASPABLE_MAX_M`` largest extent); an open mesh is refused unless
+        ``repair`` closes it. See :class:`~hoisynth.geometry.mesh_import.MeshImportOptions` for
+        the options and :func:`~hoisynth.geometry.mesh_import.import_mesh` for a report of what
+        was done (chosen units, repairs).
+
         Args:
             path: mesh file.
-            units: unit of the file's coordinates; they are converted to metres. ``"auto"``
-                assumes metres and, when the size suggests millimetres or centimetres, raises a
-                :class:`MeshError` naming the ``units`` to pass (it never rescales silently).
-                With any units the converted bounding-box diagonal must be 5 mm to 2 m.
-            repair: remove degenerate/duplicate faces, fill small holes and fix the winding
-                before checking watertightness (coincident vertices are always welded).
-            max_faces: refuse meshes with more faces (queries and SDF grids get slow).
+            options: all import options at once (default ``MeshImportOptions()``).
+            units, scale, up, repair, max_faces: override the field of ``options`` of that name.
         """
+        from hoisynth.geometry.mesh_import import MeshImportOptions, import_mesh
+
+        opts = options if options is not None else MeshImportOptions()
+        given = {"units": units, "scale": scale, "up": up, "repair": repair, "max_faces": max_faces}
+        changes = {k: v for k, v in given.items() if v is not None}
+        if changes:
+            opts = opts.replace(**changes)
+        return import_mesh(path, opts).mesh
+
+    @classmethod
+    def _read_file(cls, path: str | Path) -> trimesh.Trimesh:
+        """The file's triangles as one (unprocessed) trimesh, or a :class:`MeshError`."""
         import trimesh
 
         p = Path(path)
@@ -226,8 +312,7 @@ class ObjectMesh:
                 f"could not read '{p.name}' as {suffix} ({type(exc).__name__}: "
                 f"{_one_line(exc)[:120]}); check the file or re-export it from a mesh tool"
             ) from None
-        tm = cls._merge_loaded(loaded, p)
-        return cls.from_trimesh(tm, name=p.stem, units=units, repair=repair, max_faces=max_faces)
+        return cls._merge_loaded(loaded, p)
 
     @staticmethod
     def _merge_loaded(loaded: Any, p: Path) -> trimesh.Trimesh:
@@ -287,64 +372,32 @@ class ObjectMesh:
         repair: bool = True,
         max_faces: int = 200_000,
     ) -> ObjectMesh:
-        """Validate (V, 3) vertices and (F, 3) triangle indices and wrap them; see :meth:`load`."""
-        import trimesh
+        """Validate (V, 3) vertices and (F, 3) triangle indices and wrap them; see :meth:`load`.
 
+        Unlike :meth:`load` this only checks that the size is plausible (bounding-box diagonal
+        5 mm to 2 m after ``units``), not that it is graspable: it also wraps internal meshes.
+        """
         if units not in UNIT_SCALE:
             raise MeshError(f"unknown units {units!r}; use one of 'auto', 'm', 'cm', 'mm'")
-        try:
-            v = np.array(vertices, dtype=np.float64)
-            f = np.array(faces)
-        except (TypeError, ValueError) as exc:
-            raise MeshError(
-                f"mesh '{name}' arrays are not numeric ({_one_line(exc)}); "
-                "pass (V, 3) vertices and (F, 3) integer faces"
-            ) from None
-        if v.size == 0 or f.size == 0:
-            raise MeshError(
-                f"mesh '{name}' is empty ({len(v)} vertices, {len(f)} faces); "
-                "check that the file contains a triangle mesh"
-            )
-        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
-            raise MeshError(
-                f"mesh '{name}' has vertices {v.shape} and faces {f.shape}; "
-                "pass (V, 3) vertices and (F, 3) triangles (triangulate polygons first)"
-            )
-        if not np.issubdtype(f.dtype, np.integer):
-            if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
-                raise MeshError(f"mesh '{name}' faces are not integers; pass integer indices")
-        f = f.astype(np.int64)
-        if f.min() < 0 or f.max() >= len(v):
-            raise MeshError(
-                f"mesh '{name}' faces index vertices outside 0..{len(v) - 1}; "
-                "fix the face indices (they are 0-based)"
-            )
-        bad = ~np.isfinite(v).all(axis=1)
-        if bad.any():
-            raise MeshError(
-                f"mesh '{name}' has NaN/inf coordinates in {int(bad.sum())} of {len(v)} vertices; "
-                "remove or fix them in a mesh editor"
-            )
-        if len(f) > max_faces:
-            raise MeshError(
-                f"mesh '{name}' has {len(f)} faces, more than max_faces={max_faces}; simplify "
-                f"it to at most {max_faces} faces, e.g. with trimesh's "
-                "simplify_quadric_decimation, Blender's Decimate modifier or MeshLab's "
-                "Quadric Edge Collapse (or raise max_faces)"
-            )
-        v = v * UNIT_SCALE[units]
-        cls._check_scale(v, name, units)
+        v, f = _checked_arrays(vertices, faces, name, max_faces)
+        if units == "auto":
+            from hoisynth.geometry.mesh_import import MeshImportOptions, resolve_size
 
-        tm = trimesh.Trimesh(v, f, process=False)
-        # Always weld coincident vertices: STL/GLB store triangles separately and would
-        # otherwise never be watertight. This only changes connectivity, not geometry.
-        tm.merge_vertices()
-        if repair:
-            tm = _repair(tm)
-        if len(tm.faces) == 0:
-            raise MeshError(
-                f"mesh '{name}' has only degenerate faces; export a mesh with real triangles"
-            )
+            factor = resolve_size(float(np.ptp(v, axis=0).max()), name, MeshImportOptions()).factor
+        else:
+            factor = UNIT_SCALE[units]
+        v = v * factor
+        cls._check_scale(v, name, units)
+        tm = _cleaned_trimesh(v, f, name, repair)
+        return cls._closed(tm, name, "" if repair else ", or pass repair=True")
+
+    @classmethod
+    def _closed(
+        cls, tm: trimesh.Trimesh, name: str, fix: str, *, repaired: bool = True
+    ) -> ObjectMesh:
+        """Wrap a cleaned trimesh after checking it is watertight, orientable and solid.
+
+        ``fix`` is appended to the not-watertight message (how to get a closed mesh)."""
         if not tm.is_watertight:
             n_open, n_nonmanifold = _edge_counts(np.asarray(tm.faces))
             hint = (
@@ -353,10 +406,9 @@ class ObjectMesh:
                 else "split the parts that share edges, "
             )
             raise MeshError(
-                f"mesh '{name}' is not watertight{' after repair' if repair else ''}: "
+                f"mesh '{name}' is not watertight{' after repair' if repaired else ''}: "
                 f"{n_open} open (boundary) edges and {n_nonmanifold} non-manifold edges; "
-                f"{hint}or make it watertight with manifold3d / a remesher"
-                + ("" if repair else ", or pass repair=True")
+                f"{hint}or make it watertight with manifold3d / a remesher{fix}"
             )
         if not tm.is_winding_consistent:
             raise MeshError(
@@ -376,18 +428,10 @@ class ObjectMesh:
     def _check_scale(v: np.ndarray, name: str, units: str) -> None:
         diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
         if diag > MAX_DIAGONAL_M:
-            if units == "auto":
-                # Prefer mm (CAD and scanners) whenever it gives a plausible size.
-                guess = "cm" if diag / 1000.0 < MIN_DIAGONAL_M else "mm"
-                raise MeshError(
-                    f"mesh '{name}' is {diag:.3g} m across (bounding-box diagonal), which looks "
-                    f"like millimetres or centimetres; pass units='{guess}' "
-                    f"(or units='{'cm' if guess == 'mm' else 'mm'}')"
-                )
             raise MeshError(
                 f"mesh '{name}' is {diag:.3g} m across with units='{units}', more than the "
-                f"{MAX_DIAGONAL_M:g} m a hand-held object can be; check the units "
-                "(units='mm' or 'cm' for files in millimetres or centimetres) or scale it"
+                f"{MAX_DIAGONAL_M:g} m a hand-held object can be; check the units or scale it "
+                "(ObjectMesh.load with MeshImportOptions(units=..., scale=...) says which)"
             )
         if diag < MIN_DIAGONAL_M:
             raise MeshError(
