@@ -29,6 +29,7 @@ from hoisynth.data.grab import (
     read_grab_npz,
 )
 from hoisynth.data.grab_annotations import GrabAnnotations
+from hoisynth.data.index import DatasetIndex
 from hoisynth.data.sequence import HOISequence
 from hoisynth.errors import HoisynthError, MissingAssetError
 from hoisynth.hands.mano import MANOModel
@@ -287,17 +288,30 @@ def test_prepare_writes_ids_texts_and_labels(prepared: Path, ann: GrabAnnotation
 
 
 def test_prepare_index_and_splits(prepared: Path) -> None:
-    index = json.loads((prepared / "index.json").read_text())
-    assert index["M000001"] == {
+    index = DatasetIndex.read(prepared)
+    assert (index.source, index.hand_model, index.fps, index.split_scheme) == (
+        "grab", "mano", 30.0, "objects"
+    )  # fmt: skip
+    rec = {r.file: r for r in index.sequences}["M000001.npz"]
+    assert rec.to_dict() == {
         "file": "M000001.npz",
-        "sequence": "s1_stapler_pick_all",
+        "split": "train",
         "object": "stapler",
         "action": "pick_all",
+        "active_hands": "left",
+        "frames": 60,
+        "grasp_frame": 25,
+        "id": "M000001",
+        "sequence": "s1_stapler_pick_all",
         "subject": "s1",
         "mirrored": True,
-        "grasp_frame": 25,
-        "active_hands": "left",
+        "splits": {"objects": "train", "subjects": "train"},
     }
+    assert {r.file for r in index.records("test")} == {
+        "000075.npz", "M000075.npz", "000746.npz", "M000746.npz"
+    }  # fmt: skip
+    raw = json.loads((prepared / "index.json").read_text())
+    assert raw["format"] == "hoisynth-dataset-index" and len(raw["sequences"]) == 8
     splits = json.loads((prepared / "splits.json").read_text())
     # mug and apple are DiffH2O's unseen test objects; subject 10 is the unseen test subject.
     assert sorted(splits["objects"]["test"]) == sorted(

@@ -493,8 +493,31 @@ class FakeHand(HandModel):
         self.register_buffer("mean", torch.linspace(-0.3, 0.5, 45, dtype=dtype))
         self.calls: list[dict[str, object]] = []
 
+    num_pca_comps = 24
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.rest.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.rest.device
+
+    @property
+    def num_betas(self) -> int:
+        return 10
+
+    def _unused(self, *args: object, **kwargs: object) -> torch.Tensor:  # pragma: no cover
+        raise NotImplementedError("not used by hand_outputs")
+
     def model_data(self, side: str) -> HandModelData:  # pragma: no cover - unused by the test
         raise NotImplementedError("the fake hand has no model data")
+
+    faces = rest_joints = decode_hand_pose = pose_from_pca = pca_from_pose = _unused
+    has_joint_limits = clamp_to_limits = _unused
+
+    def encode_hand_pose(self, full_pose: torch.Tensor, side: str = "right") -> torch.Tensor:
+        return full_pose - (0.0 if self.flat_hand_mean else self.mean)
 
     def forward(
         self,
@@ -504,11 +527,13 @@ class FakeHand(HandModel):
         betas: torch.Tensor | None = None,
         scale: torch.Tensor | float | None = None,
         side: str = "right",
+        keypoints_only: bool = False,
     ) -> HandOutput:
         b = global_orient.shape[0]
         self.calls.append(
-            {"batch": b, "side": side, "dtype": hand_pose.dtype, "betas": betas, "scale": scale}
-        )
+            {"batch": b, "side": side, "dtype": hand_pose.dtype, "betas": betas, "scale": scale,
+             "keypoints_only": keypoints_only}
+        )  # fmt: skip
         full = hand_pose if self.flat_hand_mean else hand_pose + self.mean
         local = self.rest.expand(b, 16, 3).clone()
         local[:, 1:] += 0.01 * full.reshape(b, 15, 3)
@@ -526,13 +551,6 @@ class FakeHand(HandModel):
             full_pose=full,
             side=side,
         )
-
-
-class FakeHandWithEncoder(FakeHand):
-    """Adds the mean pose in forward and can remove it, like ParametricHand."""
-
-    def encode_hand_pose(self, full_pose: torch.Tensor, side: str = "right") -> torch.Tensor:
-        return full_pose - (0.0 if self.flat_hand_mean else self.mean)
 
 
 def _expected_fake(track: HandTrack, side: str, frames: np.ndarray) -> np.ndarray:
@@ -576,15 +594,13 @@ def test_hand_outputs_one_batched_call_per_present_hand(seq: HOISequence) -> Non
     # Empty betas are passed as None (the model's mean shape).
     seq.hands["right"].betas = np.zeros(0, np.float32)
     model = FakeHand()
-    seq.hand_outputs(model)
-    assert model.calls[0]["betas"] is None
+    seq.hand_outputs(model, keypoints_only=True)
+    assert model.calls[0]["betas"] is None and model.calls[0]["keypoints_only"] is True
 
 
 def test_hand_outputs_rejects_incompatible_models(seq: HOISequence) -> None:
     with pytest.raises(HoisynthError, match="use_pca=False"):
         seq.hand_outputs(FakeHand(use_pca=True))
-    with pytest.raises(HoisynthError, match="flat_hand_mean=True"):
-        seq.hand_outputs(FakeHand(flat_hand_mean=False))
     with pytest.raises(HoisynthError, match="'openhand' hand model but got 'mano'"):
         seq.hand_outputs(FakeHand(name="mano"))
     assert set(seq.hand_outputs(FakeHand(name="mano"), check_model=False)) == {"right", "left"}
@@ -592,7 +608,7 @@ def test_hand_outputs_rejects_incompatible_models(seq: HOISequence) -> None:
 
 def test_hand_outputs_removes_model_mean_pose(seq: HOISequence) -> None:
     # A model that adds its mean pose gets (stored pose - mean), so the applied pose is the stored.
-    model = FakeHandWithEncoder(flat_hand_mean=False)
+    model = FakeHand(flat_hand_mean=False)
     outs = seq.hand_outputs(model)
     for side in ("right", "left"):
         ref = _expected_fake(seq.hands[side], side, np.arange(24))

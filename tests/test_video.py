@@ -229,7 +229,7 @@ def test_bad_requests_fail_clearly(tmp_path, hand, moving):
         video.render_file(tmp_path / "missing.npz", tmp_path / "a.jpg")
     mano = _sequence()
     mano.hand_model = "mano"
-    with pytest.raises(HoisynthError, match="hand_model"):
+    with pytest.raises(HoisynthError, match="HOISYNTH_MANO_DIR"):  # no MANO files given
         video.render_sequence(mano, tmp_path / "a.gif", progress=False)
     assert sorted(os.listdir(tmp_path)) == ["d.gif"]
 

@@ -60,16 +60,51 @@ def user_errors(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+HandModelOption = Annotated[
+    str | None,
+    typer.Option(
+        "--hand-model",
+        help="Hand model: openhand or mano (default: the one the model, dataset or sequence "
+        "records).",
+    ),
+]
+ManoDirOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--mano-dir",
+        envvar="HOISYNTH_MANO_DIR",
+        help="Folder with MANO_RIGHT.pkl and MANO_LEFT.pkl (for the mano hand model).",
+    ),
+]
+
+
 def _hand_model(model: str, mano_dir: Path | None):  # noqa: ANN202 - returns a HandModel
-    if model == "openhand":
-        from hoisynth.hands.openhand import OpenHand
+    from hoisynth import hands
 
-        return OpenHand()
-    if model == "mano":
-        from hoisynth.hands.mano import MANOModel
+    return hands.create(model, mano_dir)
 
-        return MANOModel.from_dir(mano_dir)
-    raise HoisynthError(f"unknown hand model {model!r}; use 'openhand' or 'mano'")
+
+def _check_hand_name(name: str | None) -> str | None:
+    """A ``--hand-model`` value checked before any work (None: the recorded one)."""
+    from hoisynth import hands
+
+    return None if name is None else hands.check_name(name)
+
+
+def _sequence_hand_model(paths: list[Path], name: str | None, mano_dir: Path | None):  # noqa: ANN202
+    """The hand model to show sequence files with: ``--hand-model``, else the files' own when
+    they agree; None leaves the choice to the viewer (each sequence's own model)."""
+    from hoisynth import hands
+    from hoisynth.data.sequence import HOISequence
+
+    if name is None and mano_dir is None:
+        return None  # each sequence's own model (MANO would need a folder)
+    if name is None:
+        names = {HOISequence.load(p).hand_model for p in paths}
+        if len(names) != 1:
+            return None
+        name = names.pop()
+    return hands.create(hands.check_name(name), mano_dir, flat_hand_mean=True)
 
 
 @app.command()
@@ -422,12 +457,15 @@ def render(
     stride: Annotated[int, typer.Option(help="Render every k-th frame.")] = 1,
     width: Annotated[int, typer.Option(help="Width of each view in pixels.")] = 320,
     height: Annotated[int, typer.Option(help="Height of each view in pixels.")] = 240,
+    hand_model: HandModelOption = None,
+    mano_dir: ManoDirOption = None,
 ) -> None:
     """Render a sequence offscreen to a video, GIF or key-frame strip (no GPU, no display)."""
     from hoisynth.viz.video import render_file
 
+    hand = _sequence_hand_model([sequence], hand_model, mano_dir) if sequence.is_file() else None
     path = render_file(sequence, out, views=views, fps=fps, time_coding=time_coding,
-                       stride=stride, width=width, height=height)  # fmt: skip
+                       stride=stride, width=width, height=height, hand_model=hand)  # fmt: skip
     typer.echo(f"wrote {path}")
 
 
@@ -439,11 +477,14 @@ def view(
     overlay: Annotated[
         bool, typer.Option(help="Overlay the sequences instead of side by side.")
     ] = False,
+    hand_model: HandModelOption = None,
+    mano_dir: ManoDirOption = None,
 ) -> None:
     """Serve a local 3D viewer page (127.0.0.1 only) for one or several sequences."""
     from hoisynth.viz.web import serve
 
-    serve(paths, port=port, layout="overlay" if overlay else "side",
+    hand = _sequence_hand_model([p for p in paths if p.is_file()], hand_model, mano_dir)
+    serve(paths, port=port, layout="overlay" if overlay else "side", hand_model=hand,
           on_ready=lambda url: typer.echo(f"viewer at {url} (Ctrl-C to stop)"))  # fmt: skip
 
 
@@ -472,11 +513,15 @@ def eval_cmd(
     reference: Annotated[
         Path | None, typer.Option(help="Folder of reference (ground-truth) sequences.")
     ] = None,
+    hand_model: HandModelOption = None,
+    mano_dir: ManoDirOption = None,
 ) -> None:
     """Physical, motion and text-controllability metrics of a folder of sequences."""
     from hoisynth.eval import evaluate_folder
 
-    report = evaluate_folder(generated, reference)
+    report = evaluate_folder(
+        generated, reference, hand_model=_check_hand_name(hand_model), mano_dir=mano_dir
+    )
     report.save(out)
     typer.echo(report.to_markdown())
 
@@ -509,6 +554,8 @@ def benchmark(
     frame_stride: Annotated[int, typer.Option(help="Physical metrics every Nth frame.")] = 1,
     workers: Annotated[int, typer.Option(help="Processes for the per-sequence metrics.")] = 1,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    hand_model: HandModelOption = None,
+    mano_dir: ManoDirOption = None,
 ) -> None:
     """Paper-style table: ground truth and models (AR, FID, KID, DIV, MM, physics, motion)."""
     import shlex
@@ -537,6 +584,8 @@ def benchmark(
         eval=EvalConfig(physical=PhysicalConfig(frame_stride=frame_stride)),
         seed=seed,
         workers=workers,
+        hand_model=_check_hand_name(hand_model),
+        mano_dir=None if mano_dir is None else str(mano_dir),
     )
     report = run_benchmark(data, models, cfg)
     command = "hoisynth " + " ".join(shlex.quote(a) for a in sys.argv[1:])
@@ -555,6 +604,8 @@ def text_following(
     per_hand: Annotated[int, typer.Option(help="Prompts per named hand (right, left, both).")] = 10,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     steps: Annotated[int | None, typer.Option(help="Sampling steps per stage.")] = None,
+    hand_model: HandModelOption = None,
+    mano_dir: ManoDirOption = None,
 ) -> None:
     """Text following on unseen objects: hand accuracy, held-while-moved, penetration."""
     import json
@@ -563,7 +614,9 @@ def text_following(
     from hoisynth.eval.text_following import evaluate_text_following
     from hoisynth.pipeline import GenerationConfig, HOIPipeline
 
-    pipe = HOIPipeline.from_pretrained(checkpoint)
+    pipe = HOIPipeline.from_pretrained(
+        checkpoint, hand_model=_check_hand_name(hand_model), mano_dir=mano_dir
+    )
     result = evaluate_text_following(
         pipe, data, split, per_hand, seed, GenerationConfig(steps=steps)
     )
@@ -583,18 +636,21 @@ def recognizer_train(
     epochs: Annotated[int, typer.Option(help="Training epochs.")] = 20,
     split: Annotated[str, typer.Option(help="Split to train on.")] = "train",
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    mano_dir: ManoDirOption = None,
 ) -> None:
     """Train the GRU action recognizer on ground-truth motions and report its accuracy."""
     from hoisynth.eval.recognition import RecognizerConfig, evaluate_recognizer, train_recognizer
+    from hoisynth.hands import HandModelSet
 
     cfg = RecognizerConfig(variant=variant, epochs=epochs, seed=seed)
-    result = train_recognizer(data, out, cfg, split=split)
+    hands = HandModelSet(mano_dir, flat_hand_mean=False)  # each sequence's own model
+    result = train_recognizer(data, out, cfg, split=split, hand_model=hands)
     typer.echo(
         f"trained {variant} recognizer in {result.seconds:.0f} s: train accuracy "
         f"{result.train_accuracy:.3f}, validation {result.val_accuracy:.3f}; saved {result.path}"
     )
     try:
-        acc = evaluate_recognizer(result.model, data, "test")
+        acc = evaluate_recognizer(result.model, data, "test", hand_model=hands)
         typer.echo(f"test accuracy {acc.accuracy:.3f}")
     except HoisynthError:
         typer.echo("no test split to report")
@@ -606,13 +662,16 @@ def recognizer_eval(
     data: Annotated[Path, typer.Option(help="Dataset folder with index.json.")],
     recognizer: Annotated[str, typer.Option(help="'default' or a recognizer path.")] = "default",
     split: Annotated[str, typer.Option(help="Split to evaluate.")] = "test",
+    mano_dir: ManoDirOption = None,
 ) -> None:
     """Top-1 accuracy (overall and per action) of a recognizer on a dataset split."""
     from hoisynth.eval.benchmark import DEFAULT_RECOGNIZER
     from hoisynth.eval.recognition import evaluate_recognizer, load_recognizer
+    from hoisynth.hands import HandModelSet
 
     model = load_recognizer(DEFAULT_RECOGNIZER if recognizer == "default" else recognizer)
-    acc = evaluate_recognizer(model, data, split)
+    hands = HandModelSet(mano_dir, flat_hand_mean=False)  # each sequence's own model
+    acc = evaluate_recognizer(model, data, split, hand_model=hands)
     typer.echo(f"{split} accuracy {acc.accuracy:.4f} on {sum(acc.counts.values())} sequences")
     for name, value in acc.per_class.items():
         typer.echo(f"  {name:<18} {value:.3f}  (n={acc.counts[name]})")
@@ -633,6 +692,18 @@ def seq_info(path: Annotated[Path, typer.Argument(help="HOISequence .npz file.")
 
 
 # ---------------------------------------------------------------- training
+def _dataset_hand_model(data: Path | None) -> str | None:
+    """The hand model a dataset folder's index records (None without a readable index)."""
+    from hoisynth.data.index import DatasetIndex, DatasetIndexError
+
+    if data is None:
+        return None
+    try:
+        return DatasetIndex.read(data).hand_model
+    except DatasetIndexError:
+        return None  # training reports the problem with the data folder
+
+
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
 @user_errors
 def train(
@@ -645,10 +716,14 @@ def train(
     resume: Annotated[bool, typer.Option(help="Continue the run in --out exactly.")] = False,
     data: Annotated[Path | None, typer.Option(help="Dataset folder (sets data.path).")] = None,
     list_presets: Annotated[bool, typer.Option(help="Print the preset names and exit.")] = False,
+    hand_model: HandModelOption = None,
+    mano_dir: ManoDirOption = None,
 ) -> None:
     """Train a stage model; extra KEY=VALUE arguments override config fields (e.g. lr=3e-4).
 
-    Runs data-parallel by itself under torchrun (gloo on CPU, NCCL on GPU).
+    The hand model of the features is the dataset's (its index.json says which); it is
+    recorded in the checkpoints and model.json. Runs data-parallel by itself under torchrun
+    (gloo on CPU, NCCL on GPU).
     """
     from hoisynth.training import train_command
     from hoisynth.training.config import list_presets as presets
@@ -659,6 +734,10 @@ def train(
     from hoisynth.training.config import SINGLE_STAGE_PRESETS, TWO_STAGE_PRESETS
 
     overrides = list(ctx.args)
+    if hand_model is not None:
+        overrides.append(f"data.hand_model={_check_hand_name(hand_model)}")
+    if mano_dir is not None and (hand_model == "mano" or _dataset_hand_model(data) == "mano"):
+        overrides.append(f"data.options.mano_dir={mano_dir}")
     if preset in TWO_STAGE_PRESETS or preset in SINGLE_STAGE_PRESETS:
         from hoisynth.training.two_stage import train_two_stage
 
@@ -742,6 +821,8 @@ def generate(
         bool, typer.Option(help="Skip the contact refinement (hands out of / onto the object).")
     ] = False,
     html: Annotated[bool, typer.Option(help="Also write a viewer page (index.html).")] = True,
+    hand_model: HandModelOption = None,
+    mano_dir: ManoDirOption = None,
 ) -> None:
     """Generate hand-object motion from text for an object mesh (or a built-in object)."""
     import json
@@ -769,7 +850,9 @@ def generate(
     elif grasp_ref:
         reference = GraspReference.load(grasp_ref)
     t0 = time.perf_counter()
-    pipe = HOIPipeline.from_pretrained(checkpoint)
+    pipe = HOIPipeline.from_pretrained(
+        checkpoint, hand_model=_check_hand_name(hand_model), mano_dir=mano_dir
+    )
     load_s = time.perf_counter() - t0
     config = GenerationConfig(
         sampler=sampler, steps=steps, guidance_scale=guidance_scale, join=join,
@@ -807,7 +890,8 @@ def generate(
         except ImportError:  # viewer not installed in this build
             export_html = None
         if export_html is not None:
-            export_html([seq for _, _, seqs, _ in results for seq in seqs], out / "index.html")
+            export_html([seq for _, _, seqs, _ in results for seq in seqs], out / "index.html",
+                        hand_model=pipe.hand_model)  # fmt: skip
     typer.echo(f"wrote {len(written)} samples to {out} ({time.perf_counter() - t0:.1f} s)")
 
 
@@ -875,13 +959,15 @@ def data_stats(
         int, typer.Option(help="Sequences to measure quality on (0: labels only, -1: all).")
     ] = 200,
     stride: Annotated[int, typer.Option(help="Measure every k-th frame.")] = 2,
+    mano_dir: ManoDirOption = None,
 ) -> None:
     """Label counts and ground-truth quality (penetration depth, contact while holding)."""
     from hoisynth.data.stats import dataset_stats, format_stats
 
     stats = dataset_stats(
-        directory, max_sequences=None if max_sequences < 0 else max_sequences, stride=stride
-    )
+        directory, max_sequences=None if max_sequences < 0 else max_sequences, stride=stride,
+        mano_dir=mano_dir,
+    )  # fmt: skip
     typer.echo(format_stats(stats))
 
 

@@ -35,6 +35,7 @@ from hoisynth.data.features import FeatureCodec, FeatureConfig
 from hoisynth.data.sequence import HandTrack, HOISequence
 from hoisynth.errors import HoisynthError
 from hoisynth.geometry.mesh import SUPPORTED_SUFFIXES, ObjectMesh
+from hoisynth.hands.base import HandModel
 
 #: Classifier-free guidance scale of a model whose model.json names none (FlowHOI's).
 DEFAULT_GUIDANCE_SCALE = 2.5
@@ -136,8 +137,8 @@ class GraspReference:
         ``sides`` defaults to the sequence's ``active_hands`` label (both hands when absent).
         A hand's parameters move rigidly with ``p' = R0^T (p - t0)``: the global rotation becomes
         ``R0^T R``, and since the model rotates about its rest root joint ``j0``, the
-        translation becomes ``R0^T (transl + j0 - t0) - j0`` (``hand_model``, default OpenHand,
-        gives ``j0``).
+        translation becomes ``R0^T (transl + j0 - t0) - j0`` (``hand_model``,
+        gives ``j0``; default: the sequence's own model).
         """
         from scipy.spatial.transform import Rotation
 
@@ -152,9 +153,9 @@ class GraspReference:
         r0 = Rotation.from_rotvec(np.asarray(seq.object_orient[0], np.float64))
         t0 = np.asarray(seq.object_transl[0], np.float64)
         if hand_model is None:
-            from hoisynth.hands.openhand import OpenHand
+            from hoisynth.hands import create
 
-            hand_model = OpenHand()
+            hand_model = create(seq.hand_model)
         hands = {}
         for side in sides:
             track = seq.hands[side]
@@ -207,10 +208,11 @@ class GraspReference:
         from hoisynth.data.synth.generate import CANONICAL_HAND_FROM
         from hoisynth.data.synth.grasp import GraspSynthesizer, choose_grasp_type
         from hoisynth.geometry.sdf_grid import SDFGrid
-        from hoisynth.hands.openhand import OpenHand, openhand_pose
+        from hoisynth.hands import create
+        from hoisynth.hands.openhand import openhand_pose
 
         mesh = rest_on_table(_object_mesh(object_mesh))
-        hand = hand_model or OpenHand(flat_hand_mean=True)
+        hand = hand_model or create("openhand", flat_hand_mean=True)
         synth = GraspSynthesizer(hand, openhand_pose, steps=steps, candidates=3)
         sdf = SDFGrid.from_mesh(mesh, resolution=48, padding=0.12)
         ext = mesh.extents
@@ -373,14 +375,27 @@ class HOIPipeline:
     object_position = np.array([0.0, 0.04, 0.0])
 
     def __init__(
-        self, grasp: StageModel | None, full: StageModel, bps, hand_model=None, text_encoder=None
-    ) -> None:  # noqa: ANN001
-        from hoisynth.hands.openhand import OpenHand
+        self,
+        grasp: StageModel | None,
+        full: StageModel,
+        bps,  # noqa: ANN001
+        hand_model: HandModel | None = None,
+        text_encoder=None,  # noqa: ANN001
+    ) -> None:
+        from hoisynth import hands
 
         self.grasp = grasp
         self.full = full
         self.bps = bps
-        self.hand_model = hand_model or OpenHand()
+        trained = full.config.data.hand_model or "openhand"
+        if hand_model is None:
+            hand_model = hands.create(trained)
+        elif hand_model.name != trained:
+            raise PipelineError(
+                f"the model was trained with the {trained!r} hand model; a {hand_model.name!r} "
+                f"model cannot decode its features (use --hand-model {trained})"
+            )
+        self.hand_model = hand_model
         self._text_encoder = text_encoder
         #: action -> {"frames", "grasp_frames"}: the training medians per action (model.json)
         self.lengths_by_action: dict[str, dict[str, int]] = {}
@@ -401,11 +416,20 @@ class HOIPipeline:
 
     # ------------------------------------------------------------------ loading
     @classmethod
-    def from_pretrained(cls, name_or_path: str | Path = "default", hand_model=None) -> HOIPipeline:  # noqa: ANN001
+    def from_pretrained(
+        cls,
+        name_or_path: str | Path = "default",
+        hand_model: HandModel | str | None = None,
+        mano_dir: str | Path | None = None,
+    ) -> HOIPipeline:
         """Load ``"default"`` (the model shipped in the package) or a folder with ``grasp/``,
         ``full/`` (checkpoints of ``hoisynth train``) and ``bps.npz``. A folder without
         ``grasp/`` whose ``model.json`` says ``"single_stage": true`` is a single-stage model
-        (the whole sequence in one pass, the MDM-like baseline)."""
+        (the whole sequence in one pass, the MDM-like baseline).
+
+        The hand model is the one the model was trained with (``model.json``'s
+        ``hand_model``, default ``"openhand"``); ``hand_model`` (a name or a model) must agree.
+        MANO is read from ``mano_dir`` (None: ``$HOISYNTH_MANO_DIR``)."""
         from hoisynth.geometry.bps import BPSBasis
 
         root = DEFAULT_MODEL_DIR if str(name_or_path) == "default" else Path(name_or_path)
@@ -433,7 +457,21 @@ class HOIPipeline:
             full = StageModel.load(root / "full")
         except HoisynthError as exc:
             raise PipelineError(f"cannot load the model in {root}: {exc}") from exc
+        from hoisynth import hands
+
+        trained = str(meta.get("hand_model") or full.config.data.hand_model or "openhand")
+        wanted = hand_model if isinstance(hand_model, str) or hand_model is None else None
+        if wanted is not None and hands.check_name(wanted) != trained:
+            raise PipelineError(
+                f"the model in {root} was trained with the {trained!r} hand model, not "
+                f"{wanted!r}; use --hand-model {trained}"
+            )
+        if full.config.data.hand_model is None:  # checkpoints from before it was recorded
+            full.config.data.hand_model = trained
+        if not isinstance(hand_model, HandModel):
+            hand_model = hands.create(trained, mano_dir)
         pipe = cls(grasp, full, BPSBasis.load(root / "bps.npz"), hand_model=hand_model)
+
         lengths = meta.get("lengths_by_action")
         pipe.lengths_by_action = dict(lengths) if isinstance(lengths, dict) else {}
         if isinstance(meta.get("guidance_scale"), int | float):

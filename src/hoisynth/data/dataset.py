@@ -4,7 +4,8 @@
 prepared GRAB) into one cache file per feature variant, computed once:
 
 - ``features/<variant>.npz``: per sequence its (T, D) features (all blocks, see
-  :mod:`hoisynth.data.features`), grasp frame, split, texts, object name;
+  :mod:`hoisynth.data.features`), grasp frame, split, texts, object name; the variant names the
+  hand model whose PCA basis and skeleton the features use (``openhand_scalar_pca24``);
 - ``features/<variant>_<stage><frames>_stats.npz``: per-stage, per-window-length normalisation
   statistics (mean, std over real frames of the training split);
 - ``features/bps.npz``: the BPS basis and per-object BPS codes;
@@ -24,6 +25,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -31,8 +33,12 @@ from torch.utils.data import Dataset
 
 from hoisynth._io import atomic_save_npz
 from hoisynth.data.features import FeatureCodec, FeatureConfig
+from hoisynth.data.index import DatasetIndex
 from hoisynth.data.sequence import HOISequence
 from hoisynth.errors import HoisynthError
+
+if TYPE_CHECKING:
+    from hoisynth.hands.base import HandModel
 
 TEXT_LEVEL_WEIGHTS = {"detailed": 0.6, "simple": 0.2, "grasp": 0.2}
 
@@ -46,6 +52,7 @@ class StageConfig:
     full_frames: int = 200
     distance_mode: str = "scalar"
     num_pca_comps: int = 24
+    hand_model: str = "openhand"
 
     @property
     def length(self) -> int:
@@ -60,14 +67,8 @@ class StageConfig:
 
     @property
     def variant(self) -> str:
-        return f"{self.distance_mode}_pca{self.num_pca_comps}"
-
-
-def _index(directory: Path) -> list[dict]:
-    path = directory / "index.json"
-    if not path.is_file():
-        raise HoisynthError(f"{directory} has no index.json; point --data at a prepared dataset")
-    return json.loads(path.read_text())["sequences"]
+        """Name of the feature cache: hand model, distance mode and PCA size."""
+        return f"{self.hand_model}_{self.distance_mode}_pca{self.num_pca_comps}"
 
 
 def hands_only_columns(config: FeatureConfig) -> np.ndarray:
@@ -79,11 +80,13 @@ def hands_only_columns(config: FeatureConfig) -> np.ndarray:
 _FEATURE_WORKER: dict[str, object] = {}
 
 
-def _feature_worker_init(config: FeatureConfig, default_hand: bool, hand_model=None) -> None:  # noqa: ANN001
-    from hoisynth.hands.openhand import OpenHand
+def _feature_worker_init(
+    config: FeatureConfig, hand_name: str, mano_dir: str | None, hand_model: HandModel | None
+) -> None:
+    from hoisynth import hands
 
     torch.set_num_threads(1)
-    hand = OpenHand() if default_hand or hand_model is None else hand_model
+    hand = hand_model if hand_model is not None else hands.create(hand_name, mano_dir)
     _FEATURE_WORKER.update(codec=FeatureCodec(hand, config), meshes={})
 
 
@@ -100,15 +103,30 @@ def _feature_worker(path: str) -> tuple[np.ndarray, int, str, str]:
     return features, grasp, json.dumps(seq.texts), seq.object_name
 
 
+def check_hand_model(index: DatasetIndex, name: str, directory: Path) -> None:
+    """One-line error when a dataset's sequences are for another hand model than ``name``."""
+    if index.hand_model != name:
+        raise HoisynthError(
+            f"the sequences in {directory} are for the {index.hand_model!r} hand model, not "
+            f"{name!r}; pass --hand-model {index.hand_model} (or data.hand_model="
+            f"{index.hand_model})"
+        )
+
+
 def prepare_features(
     directory: str | Path,
     stage: StageConfig | None = None,
-    hand_model=None,  # noqa: ANN001
+    hand_model: HandModel | None = None,
     text_encoder=None,  # noqa: ANN001
     progress: bool = True,
     workers: int = 1,
+    mano_dir: str | Path | None = None,
 ) -> Path:
-    """Compute (or reuse) the feature, BPS and text caches of a dataset folder."""
+    """Compute (or reuse) the feature, BPS and text caches of a dataset folder.
+
+    The features use ``stage.hand_model`` (it must be the dataset's, see its index): the given
+    ``hand_model``, else one built by name (MANO from ``mano_dir`` or ``$HOISYNTH_MANO_DIR``).
+    """
     from tqdm import tqdm
 
     from hoisynth.geometry.bps import BPSBasis
@@ -116,28 +134,36 @@ def prepare_features(
 
     directory = Path(directory)
     stage = stage or StageConfig()
-    records = _index(directory)
+    index = DatasetIndex.read(directory)
+    check_hand_model(index, stage.hand_model, directory)
+    if hand_model is not None and hand_model.name != stage.hand_model:
+        raise HoisynthError(
+            f"prepare_features got a {hand_model.name!r} hand model for {stage.hand_model!r} "
+            "features; pass the dataset's hand model"
+        )
+    records = index.sequences
     cache = directory / "features"
     feat_path = cache / f"{stage.variant}.npz"
     if feat_path.is_file() and (cache / "bps.npz").is_file():
         return feat_path
-    if hand_model is None:
-        from hoisynth.hands.openhand import OpenHand
+    name, where = stage.hand_model, None if mano_dir is None else str(mano_dir)
+    if hand_model is None:  # built here so a missing MANO folder fails before any work
+        from hoisynth import hands
 
-        hand_model = OpenHand()
+        hand_model = hands.create(name, where)
     full_cfg = FeatureConfig(stage.distance_mode, stage.num_pca_comps, include_object=True)  # type: ignore[arg-type]
     basis = BPSBasis.create(num_points=1024, seed=0)
-    files = [str(directory / rec["file"]) for rec in records]
+    files = [str(directory / rec.file) for rec in records]
     if workers > 1 and len(files) > 1:
         import multiprocessing as mp
 
         with mp.get_context("spawn").Pool(
-            workers, _feature_worker_init, (full_cfg, hand_model is None)
+            workers, _feature_worker_init, (full_cfg, name, where, None)
         ) as pool:
             rows = list(tqdm(pool.imap(_feature_worker, files, chunksize=8), total=len(files),
                              desc="features", unit="seq", disable=not progress))  # fmt: skip
     else:
-        _feature_worker_init(full_cfg, hand_model is None, hand_model)
+        _feature_worker_init(full_cfg, name, where, hand_model)
         rows = [
             _feature_worker(f)
             for f in tqdm(files, desc="features", unit="seq", disable=not progress)
@@ -147,7 +173,7 @@ def prepare_features(
     grasp_frames = [r[1] for r in rows]
     texts = [r[2] for r in rows]
     objects = [r[3] for r in rows]
-    splits = [rec["split"] for rec in records]
+    splits = [rec.split for rec in records]
     bps_codes: dict[str, np.ndarray] = {}
     for path, name in zip(files, objects, strict=True):
         if name not in bps_codes:
@@ -162,7 +188,7 @@ def prepare_features(
         texts=np.array(texts),
         object_name=np.array(objects),
         split=np.array(splits),
-        files=np.array([r["file"] for r in records]),
+        files=np.array([r.file for r in records]),
         feature_config=np.array(json.dumps(asdict(full_cfg))),
     )
     names = sorted(bps_codes)
@@ -276,6 +302,15 @@ class HOIStageDataset(Dataset):
             }
         text_path = directory / "features" / f"text_{text_encoder_name}.npz"
         self.text_table = TextTable(text_path) if text_path.is_file() else None
+        if self.text_table is not None:  # text-conditioned: sequences without a text sit out
+            with_text = [i for i in self.indices if any(self._texts[i].get(lv) for lv in
+                                                        TEXT_LEVEL_WEIGHTS)]  # fmt: skip
+            if not with_text:
+                raise HoisynthError(
+                    f"no {split!r} sequence of {directory} has a text; prepare GRAB with "
+                    "--annotations (DiffH2O's texts)"
+                )
+            self.indices = np.asarray(with_text, dtype=self.indices.dtype)
         self.columns = (
             hands_only_columns(self.feature_config)
             if stage.stage == "grasp"
@@ -292,11 +327,8 @@ class HOIStageDataset(Dataset):
             self.mean, self.std = self._compute_stats(splits == "train")
             atomic_save_npz(stats_path, mean=self.mean, std=self.std)
         self.seed = seed
-        self.fps = (
-            float(json.loads((directory / "config.json").read_text()).get("fps", 20.0))
-            if (directory / "config.json").is_file()
-            else 20.0
-        )
+        fps = DatasetIndex.read(directory).fps
+        self.fps = 20.0 if fps is None else float(fps)
 
     def data_info(self) -> dict[str, object]:
         """What a checkpoint must remember to sample: normalisation and typical lengths."""
@@ -304,6 +336,7 @@ class HOIStageDataset(Dataset):
         grasp = self._grasp[self.indices] + 1
         return {
             "fps": self.fps,
+            "hand_model": self.stage.hand_model,
             "normalization": {
                 "mean": self.mean.tolist(),
                 "std": self.std.tolist(),
@@ -383,14 +416,18 @@ def dataset_from_config(data_config) -> HOIStageDataset:  # noqa: ANN001 - train
     """The ``"folder"`` data source of :mod:`hoisynth.training`: a prepared dataset folder."""
     if not data_config.path:
         raise HoisynthError("data.path is not set; pass the dataset folder (e.g. --data DIR)")
+    directory = Path(data_config.path)
+    index = DatasetIndex.read(directory)
+    hand = data_config.hand_model or index.hand_model
+    check_hand_model(index, hand, directory)
     stage = StageConfig(
         stage=data_config.stage,
         grasp_frames=data_config.num_frames if data_config.stage == "grasp" else 50,
         full_frames=data_config.num_frames if data_config.stage == "full" else 200,
         distance_mode=data_config.distance_mode,
         num_pca_comps=data_config.num_pca_comps,
+        hand_model=hand,
     )
-    directory = Path(data_config.path)
     if not (directory / "features" / f"{stage.variant}.npz").is_file():
         from hoisynth.text import get_text_encoder
 
@@ -399,6 +436,7 @@ def dataset_from_config(data_config) -> HOIStageDataset:  # noqa: ANN001 - train
             stage,
             text_encoder=get_text_encoder(data_config.text_encoder),
             workers=int(data_config.options.get("feature_workers", 2)),
+            mano_dir=data_config.options.get("mano_dir"),
         )
     return HOIStageDataset(
         directory,

@@ -65,6 +65,7 @@ from hoisynth.data.grab_annotations import (
     SequenceTexts,
     parse_sequence_name,
 )
+from hoisynth.data.index import DatasetIndex, IndexRecord
 from hoisynth.data.sequence import HandTrack, HOISequence
 from hoisynth.errors import AnnotationError, HoisynthError, MissingAssetError
 from hoisynth.hands.mirror import mirror_axis_angle_np, mirror_pose
@@ -958,7 +959,8 @@ class PrepareResult:
         out_dir: the output folder.
         written: files written by this run.
         skipped: files that already existed and were kept.
-        index: id -> entry, as in ``index.json``.
+        index: the dataset index written to ``index.json`` (one record per file; ``split``
+            is the part in the first chosen split, ``"objects"`` by default).
         splits: split -> part -> file names, as in ``splits.json``.
         warnings: per-sequence warnings (templates missing, no grasp frame found, ...).
     """
@@ -966,15 +968,15 @@ class PrepareResult:
     out_dir: Path
     written: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
-    index: dict[str, dict[str, Any]] = field(default_factory=dict)
+    index: DatasetIndex | None = None
     splits: dict[str, dict[str, list[str]]] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
 
-def _file_labels(path: Path) -> dict[str, Any]:
-    """Labels of an already written HOISequence, reading only its ``labels`` entry."""
+def _file_labels(path: Path) -> tuple[dict[str, Any], int]:
+    """Labels and frame count of a written HOISequence (reads only two of its entries)."""
     with np.load(path, allow_pickle=False) as npz:
-        return json.loads(str(npz["labels"]))
+        return json.loads(str(npz["labels"])), int(npz["object_transl"].shape[0])
 
 
 def _check_prepare_args(fps: float, splits: Iterable[str]) -> tuple[float, tuple[str, ...]]:
@@ -1008,9 +1010,11 @@ def prepare_grab(
     sequence is annotated, else its DiffH2O-style name (``s1_mug_drink_1`` / ``..._m``).
     Existing output files are kept (re-running resumes); all writes are atomic.
 
-    Also written: ``index.json`` (id -> file, sequence, object, action, subject, mirrored,
-    grasp_frame, active_hands) and ``splits.json`` (split -> ``train``/``test`` -> file names)
-    for DiffH2O's unseen-object and the IMoS unseen-subject splits.
+    Also written: ``index.json`` (a :class:`~hoisynth.data.index.DatasetIndex`: per file its
+    split, object, action, active hands, frames, grasp frame, sequence, subject, mirrored and
+    its part in each split; ``hand_model`` "mano") and ``splits.json`` (split ->
+    ``train``/``test`` -> file names) for DiffH2O's unseen-object and the IMoS unseen-subject
+    splits. The index's ``split`` is the part in the first of ``splits``.
 
     Args:
         grab_dir: GRAB folder (with ``grab/`` and ``tools/``) or its ``grab/`` folder.
@@ -1029,6 +1033,7 @@ def prepare_grab(
     """
     from tqdm import tqdm
 
+    from hoisynth import hands
     from hoisynth.hands.mano import MANOModel
 
     fps, chosen = _check_prepare_args(fps, splits)
@@ -1057,7 +1062,7 @@ def prepare_grab(
             result.skipped += [t.name for t in targets.values()]
             continue
         if mano is None:
-            mano = MANOModel.from_dir(mano_dir, flat_hand_mean=True)
+            mano = hands.create("mano", mano_dir, flat_hand_mean=True)  # type: ignore[assignment]
         seq = load_grab_sequence(path, layout.seq_dir, mano).downsample(fps)
         grasp, active, info = detect_interaction(seq, mano)
         seq.labels["active_hands"] = active
@@ -1080,26 +1085,42 @@ def prepare_grab(
             else:
                 result.skipped.append(targets[m].name)
 
-    for ident, name, m in entries:
-        file = f"{ident}.npz"
-        labels = _file_labels(out / file)
-        parsed = parse_sequence_name(name)
-        result.index[ident] = {
-            "file": file,
-            "sequence": name,
-            "object": parsed.object,
-            "action": parsed.action,
-            "subject": f"s{parsed.subject}",
-            "mirrored": m,
-            "grasp_frame": labels.get("grasp_frame"),
-            "active_hands": labels.get("active_hands"),
-        }
+    parts_of: dict[str, dict[str, str]] = {ident: {} for ident, _, _ in entries}
     for split in chosen:
         parts: dict[str, list[str]] = {"train": [], "test": []}
         for ident, name, _ in entries:
             part = "test" if texts.in_test(split, ident, name) else "train"
             parts[part].append(f"{ident}.npz")
+            parts_of[ident][split] = part
         result.splits[split] = parts
-    atomic_write_text(out / "index.json", json.dumps(result.index, indent=1) + "\n")
+    scheme = chosen[0] if chosen else "none"
+    records = []
+    for ident, name, m in entries:
+        file = f"{ident}.npz"
+        labels, frames = _file_labels(out / file)
+        parsed = parse_sequence_name(name)
+        records.append(
+            IndexRecord(
+                file=file,
+                split=parts_of[ident].get(scheme, "train"),
+                object=parsed.object,
+                action=parsed.action,
+                active_hands=labels.get("active_hands"),
+                frames=frames,
+                grasp_frame=labels.get("grasp_frame"),
+                extra={
+                    "id": ident,
+                    "sequence": name,
+                    "subject": f"s{parsed.subject}",
+                    "mirrored": m,
+                    "splits": parts_of[ident],
+                },
+            )
+        )
+    result.index = DatasetIndex(
+        records, source="grab", hand_model="mano", fps=fps, split_scheme=scheme,
+        info={"text_source": texts.origin, "mirror": bool(mirror)},
+    )  # fmt: skip
     atomic_write_text(out / "splits.json", json.dumps(result.splits, indent=1) + "\n")
+    result.index.write(out)  # last: a folder with an index is a finished dataset
     return result

@@ -715,13 +715,11 @@ class HOISequence:
 
         Sequences store full 45-D poses relative to the flat hand, so the model must be built
         with ``use_pca=False`` (checked). A model with ``flat_hand_mean=False`` adds its mean
-        pose inside ``forward``; it is accepted only if it has ``encode_hand_pose(full_pose,
-        side)`` (as :class:`~hoisynth.hands.parametric.ParametricHand` does), which turns the
-        stored pose into the model's input exactly.
+        pose inside ``forward``; ``encode_hand_pose`` turns the stored pose into its input.
 
         Args:
-            hand_model: a :class:`~hoisynth.hands.base.HandModel`; inputs use the dtype and device
-                of its first floating parameter or buffer (float32 on CPU if it has none).
+            hand_model: a :class:`~hoisynth.hands.base.HandModel`; inputs use its dtype and
+                device.
             frames: optional index into the frame axis (slice, int list or array); default all.
             check_model: require ``hand_model.name`` to equal :attr:`hand_model` when it is one of
                 the known model names (betas and scale are model-specific).
@@ -731,19 +729,12 @@ class HOISequence:
         Returns:
             side -> :class:`HandOutput` for B selected frames; absent hands are left out.
         """
-        if getattr(hand_model, "use_pca", False):
+        if hand_model.use_pca:
             raise HoisynthError(
                 "hand_outputs needs a hand model built with use_pca=False: sequences store full "
                 "45-D poses"
             )
-        adds_mean = getattr(hand_model, "flat_hand_mean", True) is False
-        encode = getattr(hand_model, "encode_hand_pose", None)
-        if adds_mean and not callable(encode):
-            raise HoisynthError(
-                "hand_outputs needs a hand model built with flat_hand_mean=True (or one with "
-                "encode_hand_pose): sequence poses are relative to the flat hand"
-            )
-        name = getattr(hand_model, "name", None)
+        name = hand_model.name
         if check_model and name in HAND_MODELS and name != self.hand_model:
             raise HoisynthError(
                 f"sequence poses are for the {self.hand_model!r} hand model but got {name!r}; pass "
@@ -751,11 +742,7 @@ class HOISequence:
             )
         index = np.arange(self.num_frames)[builtins.slice(None) if frames is None else frames]
         index = np.atleast_1d(index)
-        dtype, device = torch.float32, torch.device("cpu")
-        for tensor in (*hand_model.parameters(), *hand_model.buffers()):
-            if tensor.is_floating_point():
-                dtype, device = tensor.dtype, tensor.device
-                break
+        dtype, device = hand_model.dtype, hand_model.device
 
         def tensor(x: np.ndarray) -> torch.Tensor:
             return torch.as_tensor(x, dtype=dtype, device=device)
@@ -764,8 +751,8 @@ class HOISequence:
         for side in self.present_sides:
             track = self.hands[side]
             pose = tensor(track.hand_pose[index])
-            if adds_mean:
-                pose = encode(pose, side)  # full pose minus the model's mean pose
+            if not hand_model.flat_hand_mean:
+                pose = hand_model.encode_hand_pose(pose, side)  # minus the model's mean pose
             outputs[side] = hand_model.forward(
                 tensor(track.global_orient[index]),
                 pose,
@@ -773,7 +760,7 @@ class HOISequence:
                 betas=tensor(track.betas) if track.betas.size else None,
                 scale=float(track.scale),
                 side=side,
-                **({"keypoints_only": True} if keypoints_only else {}),
+                keypoints_only=keypoints_only,
             )
         return outputs
 

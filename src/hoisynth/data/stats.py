@@ -13,7 +13,6 @@ hand vertices in the object's frame against a cached signed-distance grid of the
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -140,15 +139,6 @@ def active_hands(
     return label, fraction
 
 
-def _load_index(directory: Path) -> list[dict]:
-    index = directory / "index.json"
-    if not index.is_file():
-        raise HoisynthError(
-            f"{directory} has no index.json; make a dataset with `hoisynth data synth --out {directory}`"
-        )
-    return json.loads(index.read_text())["sequences"]
-
-
 def dataset_stats(
     directory: str | Path,
     hand_model=None,  # noqa: ANN001
@@ -156,43 +146,51 @@ def dataset_stats(
     stride: int = 2,
     seed: int = 0,
     progress: bool = True,
+    mano_dir: str | Path | None = None,
 ) -> DatasetStats:
-    """Label counts over all sequences; quality over ``max_sequences`` of them (all if None)."""
+    """Label counts over all sequences; quality over ``max_sequences`` of them (all if None).
+
+    ``hand_model`` defaults to the dataset's (its index says which; MANO from ``mano_dir`` or
+    ``$HOISYNTH_MANO_DIR``).
+    """
     from tqdm import tqdm
 
+    from hoisynth.data.index import DatasetIndex
+
     directory = Path(directory)
-    records = _load_index(directory)
+    index = DatasetIndex.read(directory)
+    records = index.sequences
     if not records:
         raise HoisynthError(f"{directory}/index.json lists no sequences")
-    frames = np.array([r["frames"] for r in records])
+    frames = np.array([r.frames for r in records])
     families: Counter[str] = Counter()
     stats = DatasetStats(
         num_sequences=len(records),
-        splits=dict(Counter(r["split"] for r in records)),
-        actions=dict(sorted(Counter(r["action"] for r in records).items())),
-        active_hands=dict(sorted(Counter(r["active_hands"] for r in records).items())),
-        objects=dict(sorted(Counter(r["object"] for r in records).items())),
+        splits=dict(Counter(r.split for r in records)),
+        actions=dict(sorted(Counter(r.action for r in records).items())),
+        active_hands=dict(sorted(Counter(str(r.active_hands) for r in records).items())),
+        objects=dict(sorted(Counter(r.object for r in records).items())),
         families={},
         frames_mean=float(frames.mean()),
         frames_max=int(frames.max()),
     )
     for r in records:
-        families[r["object"].rsplit("_", 1)[0]] += 1
+        families[r.object.rsplit("_", 1)[0]] += 1
     stats.families = dict(sorted(families.items()))
     if max_sequences == 0:
         return stats
     if hand_model is None:
-        from hoisynth.hands.openhand import OpenHand
+        from hoisynth import hands
 
-        hand_model = OpenHand()
+        hand_model = hands.create(index.hand_model, mano_dir)
     rng = np.random.default_rng(seed)
     chosen = list(range(len(records)))
     if max_sequences is not None and len(chosen) > max_sequences:
         chosen = sorted(rng.choice(len(records), size=max_sequences, replace=False).tolist())
     results: list[tuple[str, SequenceQuality]] = []
     for i in tqdm(chosen, desc="quality", unit="seq", disable=not progress):
-        seq = HOISequence.load(directory / records[i]["file"])
-        results.append((records[i]["split"], sequence_quality(seq, hand_model, stride=stride)))
+        seq = HOISequence.load(directory / records[i].file)
+        results.append((records[i].split, sequence_quality(seq, hand_model, stride=stride)))
     pens = np.array([q.mean_penetration for _, q in results])
     ratios = np.array([q.hold_contact_ratio for _, q in results if q.hold_frames])
     stats.measured = len(results)
@@ -244,12 +242,12 @@ def action_lengths(directory: str | Path, split: str = "train") -> dict[str, dic
         that a prompt naming an action gets that action's usual duration: a drink takes longer
         than a lift, and a motion squeezed into the overall median is harder to recognise.
     """
+    from hoisynth.data.index import DatasetIndex
+
     by_action: dict[str, list[tuple[int, int]]] = {}
-    for rec in _load_index(Path(directory)):
-        if rec.get("split") != split or "action" not in rec or "frames" not in rec:
-            continue
-        grasp = int(rec.get("grasp_frame", 0)) + 1
-        by_action.setdefault(str(rec["action"]), []).append((int(rec["frames"]), grasp))
+    for rec in DatasetIndex.read(directory).records(split):
+        grasp = (rec.grasp_frame or 0) + 1
+        by_action.setdefault(rec.action, []).append((rec.frames, grasp))
     out = {}
     for action, pairs in sorted(by_action.items()):
         arr = np.asarray(pairs)

@@ -28,7 +28,6 @@ reference ("dataset keyframe", DiffH2O Sec. 4.3).
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from hoisynth.data.index import DatasetIndex, DatasetIndexError, IndexRecord
 from hoisynth.errors import EvaluationError
 from hoisynth.eval.report import (
     FEATURE_METRIC_KEYS,
@@ -125,6 +125,9 @@ class BenchmarkConfig:
         eval: per-sequence evaluation settings (pitch, frame stride, ...).
         seed: seed of the item subset and of the generations.
         workers: processes for the per-sequence metrics (1: in this process).
+        hand_model: hand model the dataset and the models must use (None: the dataset's, see
+            its index; each model folder's ``model.json`` must agree).
+        mano_dir: MANO folder for MANO data and models (None: ``$HOISYNTH_MANO_DIR``).
     """
 
     split: str = "test"
@@ -138,23 +141,34 @@ class BenchmarkConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     seed: int = 0
     workers: int = 1
+    hand_model: str | None = None
+    mano_dir: str | None = None
 
 
 DEFAULT_RECOGNIZER = Path(__file__).resolve().parents[1] / "assets" / "recognizers" / "hands_object"
 
 
-def split_records(directory: Path, split: str) -> list[dict]:
+def read_index(directory: str | Path) -> DatasetIndex:
+    """The dataset index of a folder, errors as :class:`EvaluationError`."""
+    try:
+        return DatasetIndex.read(directory)
+    except DatasetIndexError as exc:
+        raise EvaluationError(str(exc)) from None
+
+
+def split_records(directory: str | Path, split: str) -> list[IndexRecord]:
     """The ``index.json`` records of one split of a dataset folder (clear error if none)."""
-    index = directory / "index.json"
-    if not index.is_file():
-        raise EvaluationError(f"{directory} has no index.json; pass a dataset folder")
-    records = [r for r in json.loads(index.read_text())["sequences"] if r["split"] == split]
+    index = read_index(directory)
+    records = index.records(split)
     if not records:
-        raise EvaluationError(f"{directory} has no '{split}' sequences; pick another --split")
+        raise EvaluationError(
+            f"{directory} has no '{split}' sequences; pick another --split "
+            f"({', '.join(index.splits)})"
+        )
     return records
 
 
-def _subset(records: list[dict], count: int | None, seed: int) -> list[dict]:
+def _subset(records: list[IndexRecord], count: int | None, seed: int) -> list[IndexRecord]:
     if count is None or count >= len(records):
         return records
     pick = np.sort(np.random.default_rng(seed).choice(len(records), int(count), replace=False))
@@ -204,7 +218,7 @@ def run_benchmark(
     from hoisynth.data.sequence import HOISequence
     from hoisynth.eval.recognition import embed_sequences, load_recognizer
     from hoisynth.geometry.mesh import ObjectMesh
-    from hoisynth.hands.openhand import OpenHand
+    from hoisynth.hands import HandModelSet, check_name
     from hoisynth.pipeline import GenerationConfig, GraspReference, HOIPipeline
 
     cfg = config or BenchmarkConfig()
@@ -214,19 +228,36 @@ def run_benchmark(
     if len(set(names)) != len(names) or "ground truth" in names:
         raise EvaluationError(f"model names must be unique and not 'ground truth': {names}")
     directory = Path(dataset_dir)
+    index = read_index(directory)
+    hand_name = index.hand_model if cfg.hand_model is None else check_name(cfg.hand_model)
+    if hand_name != index.hand_model:
+        raise EvaluationError(
+            f"the sequences in {directory} are for the {index.hand_model!r} hand model, not "
+            f"{hand_name!r}; pass --hand-model {index.hand_model}"
+        )
     items = _subset(split_records(directory, cfg.split), cfg.max_items, cfg.seed)
     refs = _subset(split_records(directory, cfg.reference_split), cfg.reference_items, cfg.seed + 1)
     recognizer = load_recognizer(
         DEFAULT_RECOGNIZER if cfg.recognizer == "default" else cfg.recognizer
     )
-    hand = OpenHand(flat_hand_mean=True)
-    ref_emb, _ = embed_sequences(recognizer, [directory / r["file"] for r in refs], hand)
+    hand = HandModelSet(cfg.mano_dir)
+    hand(hand_name)  # a missing MANO folder fails here, before any work
+    # Every model is loaded (and its hand model checked) before any work, too.
+    pipes = {
+        m.name: HOIPipeline.from_pretrained(
+            m.checkpoint, hand_model=hand_name, mano_dir=cfg.mano_dir
+        )
+        for m in models
+    }
+    ref_emb, _ = embed_sequences(recognizer, [directory / r.file for r in refs], hand)
 
-    gt = [HOISequence.load(directory / r["file"]) for r in items]
-    names_gt = [Path(r["file"]).stem for r in items]
-    actions = [str(r["action"]) for r in items]
+    gt = [HOISequence.load(directory / r.file) for r in items]
+    names_gt = [Path(r.file).stem for r in items]
+    actions = [r.action for r in items]
     t_start = time.perf_counter()
-    gt_evals = evaluate_all(gt, names_gt, cfg.eval, cfg.workers, "eval ground truth", progress)
+    gt_evals = evaluate_all(
+        gt, names_gt, cfg.eval, cfg.workers, "eval ground truth", progress, cfg.mano_dir
+    )
     gt_eval_seconds = time.perf_counter() - t_start
 
     rows: dict[str, dict[str, Summary]] = {}
@@ -240,7 +271,7 @@ def run_benchmark(
     per_action["ground truth"] = _per_action(pred, labels, recognizer.classes)
 
     for model in models:
-        pipe = HOIPipeline.from_pretrained(model.checkpoint, hand_model=OpenHand())
+        pipe = pipes[model.name]
         gen_cfg = GenerationConfig(
             sampler=model.sampler,
             steps=model.steps,
@@ -261,9 +292,13 @@ def run_benchmark(
             for k, (rec, truth, name) in enumerate(bar):
                 text = truth.texts["detailed"][0]
                 mesh = ObjectMesh.from_trimesh(
-                    truth.object_mesh_trimesh(), repair=False, name=str(rec.get("object", "object"))
+                    truth.object_mesh_trimesh(), repair=False, name=rec.object
                 )
-                reference = GraspReference.from_sequence(truth) if model.grasp_guidance else None
+                reference = (
+                    GraspReference.from_sequence(truth, hand_model=pipe.hand_model)
+                    if model.grasp_guidance
+                    else None
+                )
                 t0 = time.perf_counter()
                 out = pipe.generate(
                     text, mesh, cfg.samples_per_item, cfg.seed + 100_003 * rep + k, gen_cfg,
@@ -277,8 +312,9 @@ def run_benchmark(
                     seq_names.append(f"{name}_s{j}")
                     seq_actions.append(actions[k])
             evals = evaluate_all(
-                seqs, seq_names, cfg.eval, cfg.workers, f"eval {model.name}", progress
-            )
+                seqs, seq_names, cfg.eval, cfg.workers, f"eval {model.name}", progress,
+                cfg.mano_dir,
+            )  # fmt: skip
             report = build_report(evals, gt_evals, cfg.eval, generated_name=model.name)
             row = report.rows[model.name]
             row["seconds"] = summarize(seconds)
@@ -307,29 +343,34 @@ def run_benchmark(
         "per_action_ar": per_action,
         "seed": cfg.seed,
         "workers": cfg.workers,
+        "hand_model": hand_name,
         "seconds_total": round(time.perf_counter() - t_start, 1),
         "seconds_eval_per_gt_sequence": round(gt_eval_seconds / max(len(gt), 1), 3),
     }
     return EvalReport(rows=rows, per_sequence=per_seq, metadata=meta)
 
 
-_WORKER_HAND = None
+_WORKER_HANDS: dict[str | None, Any] = {}
+
+
+def _worker_hands(mano_dir: str | None) -> Any:
+    from hoisynth.hands import HandModelSet
+
+    if mano_dir not in _WORKER_HANDS:
+        _WORKER_HANDS[mano_dir] = HandModelSet(mano_dir)
+    return _WORKER_HANDS[mano_dir]
 
 
 def _worker_init(one_thread: bool = True) -> None:
-    global _WORKER_HAND
     import torch
-
-    from hoisynth.hands.openhand import OpenHand
 
     if one_thread:  # worker processes share the cores: one thread each
         torch.set_num_threads(1)
-    _WORKER_HAND = OpenHand(flat_hand_mean=True)
 
 
 def _worker_eval(task: tuple) -> SequenceEvaluation:
-    seq, name, config = task
-    return evaluate_sequence(seq, _WORKER_HAND, name, config)
+    seq, name, config, mano_dir = task
+    return evaluate_sequence(seq, _worker_hands(mano_dir).for_sequence(seq), name, config)
 
 
 def evaluate_all(
@@ -339,15 +380,16 @@ def evaluate_all(
     workers: int = 1,
     desc: str = "eval",
     progress: bool = True,
+    mano_dir: str | Path | None = None,
 ) -> list[SequenceEvaluation]:
-    """:func:`evaluate_sequence` of every sequence (OpenHand), in order, on ``workers``
-    processes (spawned, one torch thread each); results do not depend on ``workers``."""
+    """:func:`evaluate_sequence` of every sequence (each with its own hand model; MANO from
+    ``mano_dir`` or ``$HOISYNTH_MANO_DIR``), in order, on ``workers`` processes (spawned, one
+    torch thread each); results do not depend on ``workers``."""
     from tqdm.auto import tqdm
 
-    tasks = [(s, n, config) for s, n in zip(seqs, names, strict=True)]
+    where = None if mano_dir is None else str(mano_dir)
+    tasks = [(s, n, config, where) for s, n in zip(seqs, names, strict=True)]
     if workers <= 1 or len(tasks) < 2:
-        if _WORKER_HAND is None:
-            _worker_init(one_thread=False)
         return [_worker_eval(t) for t in tqdm(tasks, desc=desc, disable=not progress, unit="seq")]
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor

@@ -804,13 +804,13 @@ def benchmark_sequence(num_frames: int = 200, seed: int = 0, target_faces: int =
 
     from hoisynth.data.sequence import HandTrack, HOISequence
     from hoisynth.geometry.bench import benchmark_torus
-    from hoisynth.hands.openhand import OpenHand
+    from hoisynth.hands import create
 
     if num_frames < 10:
         raise EvaluationError(f"num_frames={num_frames} is too short; use at least 10")
     rng = np.random.default_rng(seed)
     mesh = benchmark_torus(target_faces)
-    model = OpenHand(flat_hand_mean=True)
+    model = create("openhand", flat_hand_mean=True)
     fps = 30.0
     grasp = int(0.3 * num_frames)
     u = np.clip((np.arange(num_frames) - grasp) / max(1, num_frames - 1 - grasp), 0.0, 1.0)
@@ -896,12 +896,12 @@ def benchmark_physical(
     """Seconds per sequence of :func:`physical_metrics` on all frames of a synthetic
     ``num_frames``-frame two-hand OpenHand sequence with a ~``target_faces`` object
     (``hoisynth bench eval``). Includes posing the hands; see :class:`PhysicalBenchmark`."""
-    from hoisynth.hands.openhand import OpenHand
+    from hoisynth.hands import create
 
     if repeats < 1:
         raise EvaluationError(f"repeats={repeats} must be >= 1")
     seq = benchmark_sequence(num_frames, seed, target_faces)
-    model = OpenHand(flat_hand_mean=True)
+    model = create("openhand", flat_hand_mean=True)
     cfg = PhysicalConfig(pitch_m=pitch_m, iv_method=iv_method)
     clear_object_cache()
     start = time.perf_counter()

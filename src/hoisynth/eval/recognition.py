@@ -35,7 +35,7 @@ import time
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -44,9 +44,14 @@ from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 from hoisynth._io import atomic_write_bytes, atomic_write_text
+from hoisynth.data.index import DatasetIndex, DatasetIndexError, IndexRecord
 from hoisynth.data.sequence import SIDES, HOISequence
 from hoisynth.errors import CheckpointError, EvaluationError, TrainingConfigError
 from hoisynth.geometry import rotations
+from hoisynth.hands import HandModelSet
+
+if TYPE_CHECKING:
+    from hoisynth.hands.base import HandModel
 
 __all__ = [
     "VARIANTS",
@@ -91,27 +96,35 @@ def _check_variant(variant: str) -> None:
 
 
 @functools.lru_cache(maxsize=1)
-def _default_hand():  # noqa: ANN202
-    from hoisynth.hands.openhand import OpenHand
+def _default_hands() -> HandModelSet:
+    return HandModelSet(flat_hand_mean=False)
 
-    return OpenHand()
+
+def _hand_for(seq: HOISequence, hand_model: HandModel | HandModelSet | None) -> HandModel:
+    """The model that poses ``seq``: the one given, else the sequence's own (by name)."""
+    if hand_model is None:
+        return _default_hands().for_sequence(seq)
+    if isinstance(hand_model, HandModelSet):
+        return hand_model.for_sequence(seq)
+    return hand_model
 
 
 # ---------------------------------------------------------------------------- features
 def recognition_features(
     seq: HOISequence,
-    hand_model=None,  # noqa: ANN001
+    hand_model: HandModel | HandModelSet | None = None,
     variant: str = "hands",
 ) -> np.ndarray:
     """(T, D) float32 per-frame features of ``seq`` (layout in the module docstring).
 
     Args:
         seq: the motion, any fps (not resampled here).
-        hand_model: poses the hands (default :class:`~hoisynth.hands.openhand.OpenHand`).
+        hand_model: poses the hands: a model, a :class:`~hoisynth.hands.HandModelSet`, or None
+            for the sequence's own model (MANO from ``$HOISYNTH_MANO_DIR``).
         variant: ``"hands"`` or ``"hands_object"``.
     """
     _check_variant(variant)
-    hand_model = _default_hand() if hand_model is None else hand_model
+    hand_model = _hand_for(seq, hand_model)
     t = seq.num_frames
     origin = np.asarray(seq.object_transl[0], np.float64)
     outputs = seq.hand_outputs(hand_model, keypoints_only=True)
@@ -271,7 +284,7 @@ class ActionRecognizer(nn.Module):
 def prepare_sequence(
     seq: HOISequence,
     config: RecognizerConfig,
-    hand_model=None,  # noqa: ANN001
+    hand_model: HandModel | HandModelSet | None = None,
 ) -> np.ndarray:
     """(T', D) recognizer input of ``seq``: resampled to ``config.fps``, cut to ``max_frames``."""
     if seq.fps < config.fps * (1 - 1e-6):
@@ -414,42 +427,32 @@ def load_recognizer(path: str | Path) -> ActionRecognizer:
 
 
 # ---------------------------------------------------------------------------- datasets
-def _records(dataset_dir: Path, split: str) -> list[dict]:
-    index = dataset_dir / "index.json"
-    if not index.is_file():
-        raise EvaluationError(f"{dataset_dir} has no index.json; pass a dataset folder")
+def _records(dataset_dir: Path, split: str) -> list[IndexRecord]:
     try:
-        records = json.loads(index.read_text())["sequences"]
-    except (json.JSONDecodeError, KeyError, TypeError):
-        raise EvaluationError(
-            f"{index} is not a dataset index (no 'sequences' list); regenerate the dataset"
-        ) from None
-    chosen = [r for r in records if isinstance(r, dict) and r.get("split") == split]
-    for r in chosen:
-        if not isinstance(r.get("file"), str) or not isinstance(r.get("action"), str):
-            raise EvaluationError(
-                f"{index} has a record without 'file' and 'action' ({r}); regenerate the dataset"
-            )
+        index = DatasetIndex.read(dataset_dir)
+    except DatasetIndexError as exc:
+        raise EvaluationError(str(exc)) from None
+    chosen = index.records(split)
     if not chosen:
-        splits = sorted({str(r.get("split")) for r in records})
         raise EvaluationError(
-            f"{dataset_dir} has no sequences in split {split!r}; use one of {', '.join(splits)}"
+            f"{dataset_dir} has no sequences in split {split!r}; use one of "
+            f"{', '.join(index.splits)}"
         )
     return chosen
 
 
 def _dataset_features(
     dataset_dir: Path,
-    records: list[dict],
+    records: list[IndexRecord],
     config: RecognizerConfig,
-    hand_model,  # noqa: ANN001
+    hand_model: HandModel | HandModelSet | None,
     progress: bool,
     desc: str,
 ) -> list[np.ndarray]:
     from tqdm.auto import tqdm
 
     return [
-        prepare_sequence(HOISequence.load(dataset_dir / r["file"]), config, hand_model)
+        prepare_sequence(HOISequence.load(dataset_dir / r.file), config, hand_model)
         for r in tqdm(records, desc=desc, unit="seq", disable=not progress, leave=False)
     ]
 
@@ -509,7 +512,7 @@ def train_recognizer(
     config: RecognizerConfig | None = None,
     split: str = "train",
     progress: bool = True,
-    hand_model=None,  # noqa: ANN001
+    hand_model: HandModel | HandModelSet | None = None,
 ) -> TrainedRecognizer:
     """Train the recognizer on the ``split`` records of a dataset folder and save it.
 
@@ -519,7 +522,7 @@ def train_recognizer(
         config: settings (default :class:`RecognizerConfig`).
         split: which records to train on; ``config.val_fraction`` of them are held out.
         progress: show tqdm bars (features, then steps with loss and rate).
-        hand_model: poses the hands (default :class:`~hoisynth.hands.openhand.OpenHand`).
+        hand_model: poses the hands (default: each sequence's own model).
     """
     from tqdm.auto import tqdm
 
@@ -528,14 +531,14 @@ def train_recognizer(
     dataset_dir = Path(dataset_dir)
     t0 = time.time()
     records = _records(dataset_dir, split)
-    classes = sorted({str(r["action"]) for r in records})
+    classes = sorted({r.action for r in records})
     if len(classes) < 2:
         raise TrainingConfigError(
             f"split {split!r} of {dataset_dir} has only the action {classes}; the recognizer "
             "needs at least 2"
         )
     feats = _dataset_features(dataset_dir, records, config, hand_model, progress, "features")
-    labels = np.array([classes.index(str(r["action"])) for r in records], dtype=np.int64)
+    labels = np.array([classes.index(r.action) for r in records], dtype=np.int64)
 
     rng = np.random.default_rng(config.seed)
     order = rng.permutation(len(records))
@@ -615,7 +618,7 @@ def train_recognizer(
 def embed_sequences(
     recognizer: ActionRecognizer,
     seqs: Iterable[HOISequence | str | Path],
-    hand_model=None,  # noqa: ANN001
+    hand_model: HandModel | HandModelSet | None = None,
     batch_size: int = 64,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Embeddings (N, E) and logits (N, C), float32, of sequences (objects or file paths)."""
@@ -653,14 +656,14 @@ def evaluate_recognizer(
     recognizer: ActionRecognizer,
     dataset_dir: str | Path,
     split: str = "test",
-    hand_model=None,  # noqa: ANN001
+    hand_model: HandModel | HandModelSet | None = None,
     batch_size: int = 64,
     progress: bool = False,
 ) -> RecognitionAccuracy:
     """Top-1 accuracy (overall, per class, confusion) on the ``split`` records of a dataset."""
     dataset_dir = Path(dataset_dir)
     records = _records(dataset_dir, split)
-    labels = class_indices(recognizer, [str(r["action"]) for r in records])
+    labels = class_indices(recognizer, [r.action for r in records])
     feats = _dataset_features(
         dataset_dir, records, recognizer.config, hand_model, progress, f"features ({split})"
     )

@@ -24,7 +24,7 @@ import io
 import json
 import math
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -468,42 +468,41 @@ def _load_folder(folder: str | Path, what: str) -> list[tuple[str, object]]:
 def evaluate_folder(
     generated_dir: str | Path,
     reference_dir: str | Path | None = None,
-    hand_model: object | Callable[[str], object] | None = None,
+    hand_model: object | None = None,
     config: EvalConfig | None = None,
     progress: bool = False,
+    mano_dir: str | Path | None = None,
 ) -> EvalReport:
     """Evaluate every ``HOISequence`` in ``generated_dir`` (and ``reference_dir``).
 
     Args:
         generated_dir: folder of generated ``*.npz`` sequences.
         reference_dir: optional folder of ground-truth sequences (first table row; GE/HA/FDE).
-        hand_model: a hand model, or a function ``name -> model`` for the sequences'
-            ``hand_model`` names; default: OpenHand for ``"openhand"`` sequences (MANO needs
-            the model passed in).
+        hand_model: a :class:`~hoisynth.hands.base.HandModel` for every sequence, a hand-model
+            name (``"openhand"``, ``"mano"``: every sequence must use it), or None: each
+            sequence's own model (its ``hand_model``), built once per name.
         config: evaluation settings.
         progress: show a progress bar.
+        mano_dir: MANO folder for MANO sequences (None: ``$HOISYNTH_MANO_DIR``).
 
     Returns:
         The :class:`EvalReport`; ``report.save(path)`` writes the Markdown/CSV/JSON files.
     """
+    from hoisynth.hands import HandModelSet, check_name
+
     cfg = config or EvalConfig()
-    cache: dict[str, object] = {}
+    models = HandModelSet(mano_dir)
+    wanted = check_name(hand_model) if isinstance(hand_model, str) else None
 
-    def model_for(seq: object) -> object:
-        name = str(getattr(seq, "hand_model", "openhand"))
-        if hand_model is not None and not callable(getattr(hand_model, "forward", None)):
-            return hand_model(name)  # type: ignore[operator]
-        if hand_model is not None:
+    def model_for(seq: Any) -> object:
+        if hand_model is not None and wanted is None:
             return hand_model
-        if name != "openhand":
+        if wanted is not None and seq.hand_model != wanted:
             raise EvaluationError(
-                f"sequences use the {name!r} hand model; pass it (e.g. MANOModel.from_dir(DIR))"
+                f"a sequence uses the {seq.hand_model!r} hand model, not {wanted!r}; drop "
+                "--hand-model to use each sequence's own"
             )
-        if name not in cache:
-            from hoisynth.hands.openhand import OpenHand
-
-            cache[name] = OpenHand(flat_hand_mean=True)
-        return cache[name]
+        return models.for_sequence(seq)
 
     def run(items: list[tuple[str, object]], label: str) -> list[SequenceEvaluation]:
         it: Any = items

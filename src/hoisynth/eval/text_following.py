@@ -1,7 +1,7 @@
 """Does a model do what the text says, on objects it has never seen?
 
 For test-split items of a dataset (unseen objects), generate a motion from each item's detailed
-text and object and measure:
+text (the first that names a hand) and object and measure:
 
 - **hand accuracy**: the hand(s) in contact with the object during the interaction (a hand is
   active when >= 10 of its vertices are within 5 mm of the surface in at least half of the frames
@@ -16,13 +16,13 @@ text and object and measure:
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from hoisynth.data.index import IndexRecord
 from hoisynth.data.sequence import HOISequence
 from hoisynth.errors import EvaluationError
 
@@ -73,37 +73,48 @@ def evaluate_text_following(
     """Generate for up to ``per_hand`` items per named hand (right, left, both) and score them."""
     from tqdm import tqdm
 
+    from hoisynth.data.objects import list_builtin_objects
     from hoisynth.data.stats import hand_object_distances
     from hoisynth.data.texts import parse_hands_from_text
+    from hoisynth.eval.benchmark import read_index
     from hoisynth.geometry.mesh import ObjectMesh
     from hoisynth.geometry.sdf_grid import SDFGrid
 
     directory = Path(dataset_dir)
-    index = directory / "index.json"
-    if not index.is_file():
-        raise EvaluationError(f"{directory} has no index.json; pass a dataset folder")
-    records = [r for r in json.loads(index.read_text())["sequences"] if r["split"] == split]
+    index = read_index(directory)
+    if index.hand_model != pipe.hand_model.name:
+        raise EvaluationError(
+            f"the sequences in {directory} are for the {index.hand_model!r} hand model but the "
+            f"model uses {pipe.hand_model.name!r}; pass a model trained on such data"
+        )
+    records = index.records(split)
     rng = np.random.default_rng(seed)
     rng.shuffle(records)
-    chosen: list[tuple[dict, str, str]] = []
+    builtin = set(list_builtin_objects())
+    chosen: list[tuple[IndexRecord, str, str, object]] = []
     taken: Counter[str] = Counter()
     for rec in records:
-        if rec["action"] == "pass" or taken[rec["active_hands"]] >= per_hand:
+        if rec.action == "pass" or taken[str(rec.active_hands)] >= per_hand:
             continue
-        seq = HOISequence.load(directory / rec["file"])
-        text = seq.texts["detailed"][0]
-        named = parse_hands_from_text(text)
-        if named != rec["active_hands"]:
+        seq = HOISequence.load(directory / rec.file)
+        # The first detailed text that names a hand (GRAB's first is DiffH2O's templated one).
+        text = next((t for t in seq.texts.get("detailed", []) if parse_hands_from_text(t)), "")
+        named = parse_hands_from_text(text) if text else None
+        if named is None or named != rec.active_hands:
             continue
-        chosen.append((rec, text, named))
+        # A built-in object by name (its shipped mesh and SDF); any other (GRAB) from the file.
+        obj = rec.object if rec.object in builtin else ObjectMesh.from_trimesh(
+            seq.object_mesh_trimesh(), repair=False, name=rec.object
+        )  # fmt: skip
+        chosen.append((rec, text, named, obj))
         taken[named] += 1
     if not chosen:
         raise EvaluationError(f"no {split} items with a detailed text naming a hand in {directory}")
     rows = []
-    for k, (rec, text, named) in enumerate(
+    for k, (rec, text, named, obj) in enumerate(
         tqdm(chosen, desc="text following", disable=not progress)
     ):
-        gen = pipe.generate(text, rec["object"], 1, seed + k, config)[0]
+        gen = pipe.generate(text, obj, 1, seed + k, config)[0]
         mesh = ObjectMesh.from_trimesh(gen.object_mesh_trimesh(), repair=False)
         sdf = SDFGrid.from_mesh(mesh, resolution=64, padding=0.02)
         frames = np.arange(gen.num_frames)
@@ -116,7 +127,7 @@ def evaluate_text_following(
         any_contact = np.any(np.stack(list(contact.values())), axis=0)
         depth = np.concatenate([np.maximum(-d.min(axis=1), 0.0) for d in dist.values()])
         rows.append({
-            "file": rec["file"], "object": rec["object"], "text": text, "named": named,
+            "file": rec.file, "object": rec.object, "text": text, "named": named,
             "active": active, "contact_fraction": fraction,
             "held_while_moved": held_while_moved(gen, any_contact),
             "mean_penetration_mm": float(depth.mean() * 1000),

@@ -38,22 +38,78 @@ class HandOutput:
 
 
 class HandModel(ABC, torch.nn.Module):
-    """A two-sided parametric hand.
+    """A two-sided parametric hand: everything callers may use, so none needs to probe.
 
-    Constructor options common to implementations:
+    Build one with :func:`hoisynth.hands.create`. Constructor options common to
+    implementations:
 
     - ``use_pca``: ``hand_pose`` holds ``num_pca_comps`` PCA coefficients instead of 45 axis-angle
       values.
     - ``num_pca_comps``: number of PCA coefficients (24 by default).
     - ``flat_hand_mean``: if True the zero pose is the flat hand; otherwise the model's mean pose
       is added to the decoded pose (MANO's convention).
+
+    Attributes:
+        name: the model's name as recorded in sequences and model folders (``"openhand"``,
+            ``"mano"``).
+        use_pca, num_pca_comps, flat_hand_mean: the options above.
     """
 
     name: str
+    use_pca: bool
+    num_pca_comps: int
+    flat_hand_mean: bool
+
+    @property
+    @abstractmethod
+    def dtype(self) -> torch.dtype:
+        """Floating dtype of the model's arrays (inputs are cast to it)."""
+
+    @property
+    @abstractmethod
+    def device(self) -> torch.device:
+        """Device of the model's arrays."""
+
+    @property
+    @abstractmethod
+    def num_betas(self) -> int:
+        """Number of shape coefficients S."""
 
     @abstractmethod
     def model_data(self, side: Side) -> HandModelData:
         """The arrays defining ``side``."""
+
+    @abstractmethod
+    def faces(self, side: Side = "right") -> torch.Tensor:
+        """(F, 3) int64 triangles of ``side``'s closed mesh."""
+
+    @abstractmethod
+    def rest_joints(self, side: Side = "right", betas: torch.Tensor | None = None) -> torch.Tensor:
+        """Skeleton joints of the shaped rest pose: (B, 16, 3) for (B, S) betas, else (16, 3)."""
+
+    @abstractmethod
+    def decode_hand_pose(self, hand_pose: torch.Tensor, side: Side = "right") -> torch.Tensor:
+        """``forward``'s ``hand_pose`` (PCA or axis-angle) -> (B, 45) applied axis-angle pose."""
+
+    @abstractmethod
+    def encode_hand_pose(self, full_pose: torch.Tensor, side: Side = "right") -> torch.Tensor:
+        """(B, 45) applied axis-angle pose -> ``forward``'s ``hand_pose`` (inverse of decode)."""
+
+    @abstractmethod
+    def pose_from_pca(self, coeffs: torch.Tensor, side: Side = "right") -> torch.Tensor:
+        """(B, k) PCA coefficients -> (B, 45) axis-angle pose (mean added unless flat)."""
+
+    @abstractmethod
+    def pca_from_pose(self, full_pose: torch.Tensor, side: Side = "right") -> torch.Tensor:
+        """(B, 45) axis-angle pose -> (B, num_pca_comps) PCA coefficients."""
+
+    @abstractmethod
+    def has_joint_limits(self, side: Side = "right") -> bool:
+        """Whether :meth:`clamp_to_limits` can be used for ``side``."""
+
+    @abstractmethod
+    def clamp_to_limits(self, full_pose: torch.Tensor, side: Side = "right") -> torch.Tensor:
+        """Clamp a (B, 45) axis-angle pose to the joint limits."""
 
     @abstractmethod
     def forward(
@@ -64,6 +120,7 @@ class HandModel(ABC, torch.nn.Module):
         betas: torch.Tensor | None = None,
         scale: torch.Tensor | float | None = None,
         side: Side = "right",
+        keypoints_only: bool = False,
     ) -> HandOutput:
         """Pose the hand.
 
@@ -75,4 +132,6 @@ class HandModel(ABC, torch.nn.Module):
             betas: (B, S) or (S,) shape coefficients (default zero).
             scale: scalar or (B,) uniform scale about the wrist joint (default 1).
             side: ``"right"`` or ``"left"``.
+            keypoints_only: only the 21 keypoints are needed; ``vertices`` may then hold just
+                the fingertips.
         """

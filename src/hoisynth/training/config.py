@@ -67,7 +67,10 @@ class DataConfig:
             (FlowHOI eq. 25: the grasp prefix of the manipulation model; flow only).
         distance_mode, num_pca_comps: feature variant (see :mod:`hoisynth.data.features`).
         text_encoder, text_level: text embeddings used as condition.
-        fps: frame rate of the data.
+        hand_model: hand model of the features (``"openhand"``, ``"mano"``); None = the data
+            set's (filled in the saved config). MANO files come from ``options.mano_dir`` or
+            ``$HOISYNTH_MANO_DIR``.
+        fps: frame rate of the data (the data set's is filled in the saved config).
         feature_dim, text_dim, object_dim, extra_dim: data dims; None = take them from the data
             set (they are always filled in the saved config).
         normalization: per-feature statistics reported by the data set (saved for sampling).
@@ -84,6 +87,7 @@ class DataConfig:
     num_pca_comps: int = 24
     text_encoder: str = "minilm"
     text_level: str = "detailed"
+    hand_model: str | None = None
     fps: float = 20.0
     feature_dim: int | None = None
     text_dim: int | None = None

@@ -324,6 +324,11 @@ class Trainer:
                 )
         if info.get("normalization") is not None and config.data.normalization is None:
             updates["data.normalization"] = info["normalization"]
+        # What the data set is: its hand model and frame rate go with the checkpoint.
+        if info.get("hand_model") is not None and config.data.hand_model != info["hand_model"]:
+            updates["data.hand_model"] = str(info["hand_model"])
+        if info.get("fps") is not None and float(config.data.fps) != float(info["fps"]):
+            updates["data.fps"] = float(info["fps"])
         return config.with_overrides(updates) if updates else config
 
     def checkpoint_config(self) -> dict[str, Any]:

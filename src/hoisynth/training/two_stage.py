@@ -51,8 +51,12 @@ def train_two_stage(
     with np.load(Path(data) / "features" / "bps.npz", allow_pickle=False) as z:
         BPSBasis(np.asarray(z["basis"], np.float64), float(z["radius"]), 0).save(out / "bps.npz")
     from hoisynth.data.stats import action_lengths
+    from hoisynth.training.checkpoint import resolve_checkpoint
 
-    meta = {"preset": preset, "stages": stage_presets, "data": str(data), "single_stage": single}
+    full_config = json.loads((resolve_checkpoint(out / "full") / "config.json").read_text())
+    hand = full_config["train_config"]["data"].get("hand_model") or "openhand"
+    meta = {"preset": preset, "stages": stage_presets, "data": str(data), "single_stage": single,
+            "hand_model": hand}  # fmt: skip
     try:  # each action's usual duration, the default length of a prompt naming it
         meta["lengths_by_action"] = action_lengths(data)
     except HoisynthError:  # a data source without index.json: the overall medians apply

@@ -123,14 +123,10 @@ class SceneFrames:
 
 
 def _default_hand_model(seq_model: str) -> HandModel:
-    if seq_model != "openhand":
-        raise SceneError(
-            f"the sequence is for the {seq_model!r} hand model; pass hand_model= (e.g. "
-            "MANOModel.from_dir(DIR)) to render it"
-        )
-    from hoisynth.hands.openhand import OpenHand
+    """The sequence's own hand model (MANO from ``$HOISYNTH_MANO_DIR``)."""
+    from hoisynth import hands
 
-    return OpenHand(flat_hand_mean=True)
+    return hands.create(seq_model, flat_hand_mean=True)
 
 
 def hand_contacts(

@@ -36,6 +36,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from hoisynth._io import atomic_save_npz, atomic_write_text
+from hoisynth.data.index import DatasetIndex, IndexRecord
 from hoisynth.data.objects import (
     ProceduralObject,
     builtin_object,
@@ -405,10 +406,11 @@ _WORKER: dict[str, object] = {}
 
 
 def _worker_init(config: SynthConfig) -> None:
-    from hoisynth.hands.openhand import OpenHand, openhand_pose
+    from hoisynth.hands import create
+    from hoisynth.hands.openhand import openhand_pose
 
     torch.set_num_threads(1)
-    hand = OpenHand(flat_hand_mean=True)
+    hand = create("openhand", flat_hand_mean=True)
     synth = GraspSynthesizer(hand, openhand_pose, config.grasp_steps, config.grasp_candidates)
     _WORKER.update(hand=hand, synth=synth, kin=HandKinematics(hand, synth, openhand_pose),
                    config=config)  # fmt: skip
@@ -474,7 +476,7 @@ def generate_dataset(
 
     config = config or SynthConfig()
     out = Path(out_dir)
-    if (out / "index.json").exists():
+    if DatasetIndex.exists(out):
         raise HoisynthError(
             f"{out} already holds a dataset (index.json); pass an empty --out folder"
         )
@@ -502,10 +504,12 @@ def generate_dataset(
             pool.join()
     save_grasps(out / "grasps.npz", grasps)
     atomic_write_text(out / "config.json", json.dumps(asdict(config), indent=2))
-    index = {
-        "version": GENERATOR_VERSION,
-        "seconds": round(time.time() - t0, 1),
-        "sequences": records,
-    }
-    atomic_write_text(out / "index.json", json.dumps(index, indent=1))
+    DatasetIndex(
+        [IndexRecord.from_dict(r, f"record {i}") for i, r in enumerate(records)],
+        source="synthetic",
+        hand_model="openhand",
+        fps=float(config.fps),
+        split_scheme="objects",
+        info={"generator_version": GENERATOR_VERSION, "seconds": round(time.time() - t0, 1)},
+    ).write(out)
     return out

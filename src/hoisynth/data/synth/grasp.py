@@ -181,7 +181,7 @@ class GraspSynthesizer:
         """(centre, palm normal, finger direction, thumb direction) in the rest pose."""
         from hoisynth.hands.openhand import palm_frame as openhand_palm_frame
 
-        if getattr(self.hand, "name", "") == "openhand":
+        if self.hand.name == "openhand":
             pf = openhand_palm_frame(side)
             return pf.center, pf.normal, pf.finger_dir, pf.thumb_dir
         # Generic estimate from keypoints of the flat hand (works for MANO).

@@ -97,6 +97,7 @@ class OpenHand(ParametricHand):
         num_pca_comps: number of PCA coefficients (1..45).
         flat_hand_mean: if False the PCA mean pose (a relaxed hand) is added to ``hand_pose``.
         path: asset file (defaults to the shipped one).
+        dtype: floating dtype of the buffers.
     """
 
     def __init__(
@@ -105,6 +106,7 @@ class OpenHand(ParametricHand):
         num_pca_comps: int = 24,
         flat_hand_mean: bool = False,
         path: str | Path = DEFAULT_ASSET,
+        dtype: torch.dtype = torch.float32,
     ) -> None:
         super().__init__(
             load_openhand_data("right", path),
@@ -113,6 +115,7 @@ class OpenHand(ParametricHand):
             num_pca_comps=num_pca_comps,
             flat_hand_mean=flat_hand_mean,
             name="openhand",
+            dtype=dtype,
         )
         self.asset_path = Path(path)
 

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from hoisynth.data.sequence import SIDES, HOISequence
-from hoisynth.errors import MeshError, MissingAssetError, ViewerError
+from hoisynth.errors import MeshError, ViewerError
 from hoisynth.hands.base import HandModel
 
 __all__ = [
@@ -131,16 +131,12 @@ def _decode_vertices(enc: dict[str, Any]) -> np.ndarray:
 def default_hand_model(name: str) -> HandModel:
     """The hand model a sequence's ``hand_model`` name needs when none is passed (cached).
 
-    OpenHand ships with hoisynth; MANO is licensed, so it must be passed explicitly.
+    OpenHand ships with hoisynth; MANO is read from ``$HOISYNTH_MANO_DIR`` (else a one-line
+    error says how to point hoisynth at the MANO files).
     """
-    if name == "openhand":
-        from hoisynth.hands.openhand import OpenHand
+    from hoisynth import hands
 
-        return OpenHand(flat_hand_mean=True)
-    raise MissingAssetError(
-        f"the sequence uses the {name!r} hand model, which hoisynth cannot load by itself; pass "
-        "hand_model=MANOModel.from_dir(DIR) (Python) with your MANO files"
-    )
+    return hands.create(name, flat_hand_mean=True)
 
 
 def load_sequences(items: Sequence[SequenceInput]) -> tuple[list[HOISequence], list[str | None]]:
