@@ -6,8 +6,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import torch  # noqa: E402
 
-# Two cores on CI: keep torch from oversubscribing when pytest-xdist is not used.
-torch.set_num_threads(2)
+# One torch thread for the whole suite: the tests' networks are tiny, and on 2 cores that other
+# jobs share, more threads stall on each other (a generation took 78 s with 2 threads, 9 s with 1).
+torch.set_num_threads(1)
 
 
 import pytest  # noqa: E402

@@ -126,9 +126,12 @@ def test_cli_generate_writes_samples_and_leaves_no_partial_output(tiny_model, tm
         "sample_00.npz",
         "sample_01.npz",
     ]
-    assert {"mean_penetration_mm", "contact_ratio", "active_hands"} <= set(
-        summary["prompts"][0]["samples"][0]
-    )
+    assert {
+        "mean_penetration_mm",
+        "near_surface_vertex_ratio",
+        "active_hands",
+        "holding_frame_fraction",
+    } <= set(summary["prompts"][0]["samples"][0])
     broken = tmp_path / "broken.obj"
     broken.write_text("v 0 0 0\nv 1 0 0\nf 1 2 3\n")
     for bad in (

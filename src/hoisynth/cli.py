@@ -6,9 +6,12 @@ Every command imports what it needs lazily, so ``hoisynth --help`` stays fast. U
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
 import sys
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -221,10 +224,15 @@ def bench_generate(
     json_out: Annotated[
         bool, typer.Option("--json", help="Print the figures as one JSON line.")
     ] = False,
+    threads: Annotated[
+        int | None, typer.Option(min=1, help="CPU threads (default: as `generate` chooses).")
+    ] = None,
 ) -> None:
     """End-to-end time of one sequence: imports, model and text-encoder load, then generation."""
     import json
     import time
+
+    from hoisynth.threads import set_threads
 
     if processes > 0:
         import statistics
@@ -234,6 +242,7 @@ def bench_generate(
         cmd = [sys.executable, "-m", "hoisynth.cli", "bench", "generate", "--json",
                "--repeats", "0", "--text", text, "--object", object_, "--checkpoint", checkpoint]  # fmt: skip
         cmd += (["--steps", str(steps)] if steps else []) + (["--no-refine"] if no_refine else [])
+        cmd += ["--threads", str(threads)] if threads else []
         runs = []
         for _ in range(processes):
             done = subprocess.run(cmd, capture_output=True, text=True)
@@ -244,7 +253,12 @@ def bench_generate(
             vals = [r[key] for r in runs]
             typer.echo(f"{key[:-2].replace('_', ' ')}: median {statistics.median(vals):.3f} s "
                        f"(min {min(vals):.3f}, max {max(vals):.3f}) over {processes} processes")  # fmt: skip
+        fast = runs[-1]
+        typer.echo(f"shipped mesh/SDF/BPS used: {fast['shipped_mesh']}/{fast['shipped_sdf']}/"
+                   f"{fast['shipped_bps']}; mesh libraries imported: "
+                   f"{', '.join(fast['mesh_libraries']) or 'none'}")  # fmt: skip
         return
+    num_threads = set_threads(threads)
     t0 = time.perf_counter()
     from hoisynth.pipeline import HOIPipeline
 
@@ -262,16 +276,43 @@ def bench_generate(
         s = time.perf_counter()
         pipe.generate(text, object_, 1, k + 1, config)
         times.append(time.perf_counter() - s)
+    fast = {**_fast_path(pipe, object_), "threads": num_threads}
     if json_out:
         figures = {"load_s": t2 - t0, "first_sequence_s": t3 - t2, "end_to_end_s": t3 - t0}
         if times:
             figures["next_sequence_s"] = sorted(times)[len(times) // 2]
-        typer.echo(json.dumps({k: round(v, 4) for k, v in figures.items()}))
+        typer.echo(json.dumps({**{k: round(v, 4) for k, v in figures.items()}, **fast}))
         return
     typer.echo(f"model load {t1 - t0:.3f} s, text encoder load {t2 - t1:.3f} s, "
-               f"first sequence {t3 - t2:.3f} s; end to end (load + first) {t3 - t0:.3f} s")  # fmt: skip
+               f"first sequence {t3 - t2:.3f} s; end to end (load + first) {t3 - t0:.3f} s "
+               f"({num_threads} thread(s))")  # fmt: skip
+    yes = {True: "yes", False: "no"}
+    typer.echo(f"shipped assets used: mesh {yes[fast['shipped_mesh']]}, SDF grid "
+               f"{yes[fast['shipped_sdf']]}, BPS code {yes[fast['shipped_bps']]}; mesh libraries "
+               f"imported: {', '.join(fast['mesh_libraries']) or 'none'}")  # fmt: skip
     if times:
         typer.echo(f"next sequences: median {sorted(times)[len(times) // 2]:.3f} s over {repeats}")
+
+
+def _fast_path(pipe: Any, object_: str) -> dict[str, Any]:
+    """Whether generating from ``object_`` used the shipped mesh, SDF grid and BPS code, and
+    which mesh libraries the run imported (none on the fast path of a built-in object)."""
+    from hoisynth.data.builtin_meshes import load_builtin_mesh, shipped_bps_code, shipped_sdf
+    from hoisynth.pipeline import _object_mesh, rest_on_table
+    from hoisynth.refine import RefineConfig, grid_padding
+
+    libraries = sorted(
+        m for m in ("trimesh", "igl", "scipy.spatial", "scipy.ndimage") if m in sys.modules
+    )  # read before the checks below, which import nothing more for a built-in object
+    builtin = load_builtin_mesh(object_) is not None
+    mesh = rest_on_table(_object_mesh(object_))
+    cfg = RefineConfig()
+    return {
+        "shipped_mesh": builtin,
+        "shipped_sdf": shipped_sdf(mesh, cfg.grid_resolution, grid_padding(cfg)) is not None,
+        "shipped_bps": shipped_bps_code(mesh, pipe.bps) is not None,
+        "mesh_libraries": libraries,
+    }
 
 
 # ---------------------------------------------------------------- hands
@@ -754,6 +795,32 @@ def train(
 
 
 # ---------------------------------------------------------------- generation
+def _check_output_folder(out: Path) -> None:
+    """An output folder must be a folder (or not exist yet) that can be written."""
+    if out.exists() and not out.is_dir():
+        raise HoisynthError(f"--out {out} is a file; give a folder (it is created if missing)")
+    parent = next((p for p in (out, *out.parents) if p.exists()), Path("."))
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise HoisynthError(f"--out {out}: cannot write in {parent}; choose another folder")
+
+
+def _progress_bar(total: int, desc: str, unit: str = "it"):  # noqa: ANN202 - tqdm
+    """A progress bar on stderr with rate and ETA; silent for a single item."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, disable=total <= 1, file=sys.stderr)
+
+
+@contextlib.contextmanager
+def _warnings_as_lines() -> Iterator[None]:
+    """Print library warnings (e.g. a non-English prompt) as one ``warning:`` line each."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        yield
+    for seen in {str(w.message): w for w in caught}:
+        typer.echo(f"warning: {seen}", err=True)
+
+
 def _read_prompts(path: Path) -> list[tuple[str, str | None]]:
     """Lines of a prompts file: ``TEXT`` or ``OBJECT<TAB>TEXT`` (blank lines and # comments skipped)."""
     if not path.is_file():
@@ -816,11 +883,29 @@ def generate(
     prompts: Annotated[
         Path | None, typer.Option(help="File of prompts (one per line, or OBJECT<TAB>TEXT).")
     ] = None,
-    no_postprocess: Annotated[bool, typer.Option(help="Skip the light post-processing.")] = False,
-    no_refine: Annotated[
-        bool, typer.Option(help="Skip the contact refinement (hands out of / onto the object).")
-    ] = False,
+    postprocess: Annotated[
+        bool,
+        typer.Option(
+            "--postprocess/--no-postprocess",
+            help="Light clean-up: object static until the grasp, above the table, smoothed.",
+        ),
+    ] = True,
+    refine: Annotated[
+        bool,
+        typer.Option(
+            "--refine/--no-refine",
+            help="Contact refinement: hands out of and onto the object (with --postprocess).",
+        ),
+    ] = True,
     html: Annotated[bool, typer.Option(help="Also write a viewer page (index.html).")] = True,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="CPU threads for torch (default: the idle cores, at most 4; or "
+            "$HOISYNTH_THREADS / $OMP_NUM_THREADS).",
+        ),
+    ] = None,
     hand_model: HandModelOption = None,
     mano_dir: ManoDirOption = None,
 ) -> None:
@@ -829,13 +914,21 @@ def generate(
     import time
 
     from hoisynth._io import atomic_write_text
-    from hoisynth.pipeline import GenerationConfig, GraspReference, HOIPipeline, summarize
+    from hoisynth.pipeline import GenerationConfig, GraspReference, HOIPipeline, check_prompt
+    from hoisynth.threads import set_threads
 
     if text is None and prompts is None:
         raise HoisynthError(
             'give a prompt, e.g. hoisynth generate "The person lifts the mug." --out DIR'
         )
+    # Checked before any work: a wrong --out would otherwise fail after the whole generation.
+    _check_output_folder(out)
     jobs = _read_prompts(prompts) if prompts else [(text, None)]
+    for prompt, _ in jobs:
+        check_prompt(prompt)
+    if num_samples < 1:
+        raise HoisynthError(f"--num-samples must be at least 1, got {num_samples}")
+    num_threads = set_threads(threads)
     # Mesh files are imported (and refused, with the fix) before the model is loaded.
     objects = _import_objects(
         [obj or object_ for _, obj in jobs], _mesh_options(units, scale, up, repair)
@@ -857,27 +950,30 @@ def generate(
     config = GenerationConfig(
         sampler=sampler, steps=steps, guidance_scale=guidance_scale, join=join,
         grasp_guidance_scale=grasp_guidance_scale, num_frames=frames,
-        postprocess=not no_postprocess,
-        refine_contacts=not no_refine,
+        postprocess=postprocess, refine_contacts=refine,
     )  # fmt: skip
     results = []
-    for k, (prompt, obj) in enumerate(jobs):
-        t1 = time.perf_counter()
-        seqs = pipe.generate(
-            prompt, objects[obj or object_], num_samples, seed + k, config, reference
-        )
-        results.append((prompt, obj or object_, seqs, time.perf_counter() - t1))
+    with _progress_bar(len(jobs) * num_samples, "generating", unit="sample") as bar:
+        for k, (prompt, obj) in enumerate(jobs):
+            t1 = time.perf_counter()
+            done = bar.n
+            with _warnings_as_lines():
+                seqs = pipe.generate(
+                    prompt, objects[obj or object_], num_samples, seed + k, config, reference,
+                    progress=lambda n, done=done: bar.update(done + n - bar.n),
+                )  # fmt: skip
+            figures = pipe.summarize(seqs)  # reuses the SDF grid generation built
+            results.append((prompt, obj or object_, seqs, figures, time.perf_counter() - t1))
     # Everything is generated and validated before the first file is written.
-    summary = {"checkpoint": checkpoint, "model_load_seconds": round(load_s, 3), "prompts": []}
+    summary = {"checkpoint": checkpoint, "model_load_seconds": round(load_s, 3),
+               "threads": num_threads, "prompts": []}  # fmt: skip
     written = []
-    for k, (prompt, obj, seqs, seconds) in enumerate(results):
+    for k, (prompt, obj, seqs, figures_of, seconds) in enumerate(results):
         entry = {"text": prompt, "object": obj, "seed": seed + k, "sampler": sampler or "default",
                  "steps": steps, "guidance_scale": pipe.resolve_guidance(config),
                  "seconds": round(seconds, 3),
                  "samples": []}  # fmt: skip
-        for b, (seq, figures) in enumerate(
-            zip(seqs, summarize(seqs, pipe.hand_model), strict=True)
-        ):
+        for b, (seq, figures) in enumerate(zip(seqs, figures_of, strict=True)):
             name = f"sample_{k:03d}_{b:02d}.npz" if len(jobs) > 1 else f"sample_{b:02d}.npz"
             seq.save(out / name)
             written.append(out / name)
@@ -890,7 +986,7 @@ def generate(
         except ImportError:  # viewer not installed in this build
             export_html = None
         if export_html is not None:
-            export_html([seq for _, _, seqs, _ in results for seq in seqs], out / "index.html",
+            export_html([seq for *_, seqs, _, _ in results for seq in seqs], out / "index.html",
                         hand_model=pipe.hand_model)  # fmt: skip
     typer.echo(f"wrote {len(written)} samples to {out} ({time.perf_counter() - t0:.1f} s)")
 

@@ -22,8 +22,11 @@ translations).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +44,22 @@ from hoisynth.hands.base import HandModel
 DEFAULT_GUIDANCE_SCALE = 2.5
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "assets" / "models" / "default"
 MAX_PROMPT_CHARS = 1000
+#: Frames after the grasp that a requested length should at least leave (half a second at 20 fps).
+MIN_INTERACTION_FRAMES = 10
+#: Hand vertices nearer than this to the object's surface touch it (the summaries' contact).
+CONTACT_DISTANCE_M = 0.005
+
+
+def _mesh_key(mesh: ObjectMesh) -> str:
+    """A key of a mesh's arrays, in float32 (what a saved sequence holds), so the mesh a sample
+    was generated for and the mesh read back from the sample share their SDF grid."""
+    digest = hashlib.sha1(np.ascontiguousarray(mesh.vertices, np.float32).tobytes())
+    digest.update(np.ascontiguousarray(mesh.faces, np.int64).tobytes())
+    return digest.hexdigest()
+
+
+class PromptWarning(UserWarning):
+    """A prompt the model may not follow (e.g. not English)."""
 
 
 class PipelineError(HoisynthError):
@@ -397,6 +416,7 @@ class HOIPipeline:
             )
         self.hand_model = hand_model
         self._text_encoder = text_encoder
+        self._sdf_cache: dict[str, Any] = {}
         #: action -> {"frames", "grasp_frames"}: the training medians per action (model.json)
         self.lengths_by_action: dict[str, dict[str, int]] = {}
         #: classifier-free guidance scale when the config gives none (model.json)
@@ -471,7 +491,6 @@ class HOIPipeline:
         if not isinstance(hand_model, HandModel):
             hand_model = hands.create(trained, mano_dir)
         pipe = cls(grasp, full, BPSBasis.load(root / "bps.npz"), hand_model=hand_model)
-
         lengths = meta.get("lengths_by_action")
         pipe.lengths_by_action = dict(lengths) if isinstance(lengths, dict) else {}
         if isinstance(meta.get("guidance_scale"), int | float):
@@ -599,6 +618,13 @@ class HOIPipeline:
         typical_g, typical = self.typical_lengths(text)
         n = int(cfg.num_frames or min(typical, f_len))
         n_g = int(cfg.grasp_frames or max(min(typical_g, g_len, n - 1), 2))
+        need = typical_g + MIN_INTERACTION_FRAMES
+        if cfg.num_frames is not None and cfg.grasp_frames is None and n < need:
+            # Else the grasp stage is cut to fit: a clip in which no hand reaches the object.
+            raise PipelineError(
+                f"{n} frames leave no time after the grasp stage ({typical_g} frames for this "
+                f"prompt); ask for at least {need} frames (--frames), or leave --frames out"
+            )
         if not 2 <= n_g <= g_len or not n_g < n <= f_len:
             raise PipelineError(
                 f"frames must satisfy 2 <= grasp_frames ({n_g}) <= {g_len} and grasp_frames < "
@@ -722,21 +748,34 @@ class HOIPipeline:
         seed: int = 0,
         config: GenerationConfig | None = None,
         grasp_reference: GraspReference | None = None,
+        progress: Callable[[int], None] | None = None,
     ) -> list[HOISequence]:
-        """Generate ``num_samples`` motions for ``text`` and ``object_mesh`` (deterministic per seed)."""
+        """Generate ``num_samples`` motions for ``text`` and ``object_mesh`` (deterministic per seed).
+
+        ``progress(n)`` is called with the number of samples finished after each one is decoded
+        (sampling runs all samples as one batch; decoding and refinement one by one). A prompt
+        that does not look English gets a :class:`PromptWarning` (the encoder is English-only).
+        """
+        from hoisynth.data.texts import parse_hands_from_text
+        from hoisynth.text.language import language_warning
+
         cfg = config or GenerationConfig()
+        text = check_prompt(text)
+        message = language_warning(text)
+        if message is not None:
+            warnings.warn(message, PromptWarning, stacklevel=2)
         t0 = time.perf_counter()
         res = self.generate_features(text, object_mesh, num_samples, seed, cfg, grasp_reference)
         seconds = time.perf_counter() - t0
         out = []
         sdf = None
         if cfg.postprocess and cfg.refine_contacts:  # one grid for all samples
-            from hoisynth.refine import object_sdf
-
-            sdf = object_sdf(res.mesh)
+            sdf = self.object_sdf(res.mesh)
+        # A text naming both hands has both hold the object; else the nearest one does.
+        holders = ("right", "left") if parse_hands_from_text(text) == "both" else None
         for b in range(num_samples):
             seq = self._decode(
-                res.full[b].numpy(), res.mesh, check_prompt(text), res.grasp_frames, cfg, sdf
+                res.full[b].numpy(), res.mesh, text, res.grasp_frames, cfg, sdf, holders
             )
             velocity = self.transition_wrist_velocity(seq, res.grasp_frames - 1)
             seq.metadata.update(
@@ -745,7 +784,25 @@ class HOIPipeline:
                 grasp_guidance=grasp_reference is not None, transition_wrist_velocity=velocity,
             )  # fmt: skip
             out.append(seq)
+            if progress is not None:
+                progress(b + 1)
         return out
+
+    def summarize(self, seqs: list[HOISequence], stride: int = 2) -> list[dict[str, Any]]:
+        """:func:`summarize` with this pipeline's hand model and SDF grids."""
+        return summarize(seqs, self.hand_model, stride, sdf_for=self.object_sdf)
+
+    def object_sdf(self, mesh: ObjectMesh):  # noqa: ANN201 - SDFGrid
+        """The refinement's signed-distance grid of ``mesh`` (in its own frame), kept for the
+        last few meshes so that generation and :func:`summarize` build it once per object."""
+        from hoisynth.refine import object_sdf
+
+        key = _mesh_key(mesh)
+        if key not in self._sdf_cache:
+            if len(self._sdf_cache) >= 4:
+                self._sdf_cache.pop(next(iter(self._sdf_cache)))
+            self._sdf_cache[key] = object_sdf(mesh)
+        return self._sdf_cache[key]
 
     def transition_wrist_velocity(self, seq: HOISequence, frame: int) -> dict[str, float]:
         """Wrist speed (m/s) per hand across the grasp/interaction transition frame."""
@@ -765,6 +822,7 @@ class HOIPipeline:
         n_g: int,
         cfg: GenerationConfig,
         sdf=None,  # noqa: ANN001 - SDFGrid of ``mesh`` for the contact refinement
+        holders: tuple[str, ...] | None = None,
     ) -> HOISequence:
         frames = features.shape[0]
         zeros = np.zeros((frames, 3), np.float32)
@@ -788,12 +846,8 @@ class HOIPipeline:
         if cfg.postprocess:
             seq = postprocess(seq, mesh, n_g - 1)
             if cfg.refine_contacts:
-                from hoisynth.data.texts import parse_hands_from_text
                 from hoisynth.refine import refine_contacts
 
-                # A text naming both hands has both hold the object; else the nearest one does.
-                both = parse_hands_from_text(text) == "both"
-                holders = ("right", "left") if both else None
                 seq = refine_contacts(seq, mesh, self.hand_model, n_g - 1, sdf=sdf, holders=holders)
         seq.validate()
         return seq
@@ -855,26 +909,53 @@ def postprocess(
     )
 
 
-def summarize(seqs: list[HOISequence], hand_model, stride: int = 2) -> list[dict[str, Any]]:  # noqa: ANN001
-    """Quick physics figures per generated sample: penetration, contact and active hands."""
+def summarize(
+    seqs: list[HOISequence],
+    hand_model,  # noqa: ANN001 - HandModel
+    stride: int = 2,
+    sdf_for: Callable[[ObjectMesh], Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Quick physics figures per generated sample (every ``stride``-th frame):
+
+    - ``mean_penetration_mm`` / ``max_penetration_mm``: deepest hand vertex inside the object,
+      per frame and hand, averaged / at most;
+    - ``near_surface_vertex_ratio``: the share of hand vertices within 5 mm of the object's
+      surface, over all frames and both hands (how much of the hands touches the object);
+    - ``active_hands`` and ``holding_frame_fraction``: per hand, the share of frames after the
+      grasp in which it holds the object (at least 10 vertices within 5 mm); a hand holding in at
+      least half of them is active.
+
+    ``sdf_for(mesh)`` gives the signed-distance grid of a sequence's object (e.g.
+    :meth:`HOIPipeline.object_sdf`, which generation already built); by default one refinement
+    grid is built per distinct object.
+    """
     from hoisynth.data.stats import active_hands, hand_object_distances
-    from hoisynth.geometry.mesh import ObjectMesh
-    from hoisynth.geometry.sdf_grid import SDFGrid
+
+    if sdf_for is None:
+        from hoisynth.refine import object_sdf
+
+        grids: dict[str, Any] = {}
+
+        def sdf_for(mesh: ObjectMesh):  # noqa: ANN202
+            key = _mesh_key(mesh)
+            if key not in grids:
+                grids[key] = object_sdf(mesh)
+            return grids[key]
 
     rows = []
     for seq in seqs:
-        mesh = ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False)
-        sdf = SDFGrid.from_mesh(mesh, resolution=64, padding=0.02)
+        mesh = ObjectMesh(seq.object_vertices, seq.object_faces, name=seq.object_name)
+        sdf = sdf_for(mesh)
         frames = np.arange(0, seq.num_frames, stride)
         dist = hand_object_distances(seq, hand_model, frames, sdf)
         depth = np.concatenate([np.maximum(-d.min(axis=1), 0.0) for d in dist.values()])
-        contact = np.mean([(np.abs(d) < 0.005).mean() for d in dist.values()])
+        near = np.mean([(np.abs(d) < CONTACT_DISTANCE_M).mean() for d in dist.values()])
         label, fraction = active_hands(seq, hand_model, stride=stride, sdf=sdf)
         rows.append({
             "mean_penetration_mm": round(float(depth.mean()) * 1000, 3),
             "max_penetration_mm": round(float(depth.max()) * 1000, 3),
-            "contact_ratio": round(float(contact), 4),
+            "near_surface_vertex_ratio": round(float(near), 4),
             "active_hands": label,
-            "contact_fraction": {k: round(v, 3) for k, v in fraction.items()},
+            "holding_frame_fraction": {k: round(v, 3) for k, v in fraction.items()},
         })  # fmt: skip
     return rows
