@@ -157,3 +157,35 @@ def test_english_prompts_pass(text: str) -> None:
 def test_other_languages_are_flagged(text: str) -> None:
     assert not looks_english(text)
     assert "English" in language_warning(text)
+
+
+@pytest.mark.parametrize(
+    ("args", "taken"),
+    [
+        (["render", "SEQ", "-o", "OUT"], "folder"),
+        (["export-html", "SEQ", "-o", "OUT"], "folder"),
+        (["objects", "export", "mug_small", "-o", "OUT"], "folder"),
+        (["hands", "render", "-o", "OUT"], "folder"),
+        (["eval", "--generated", "DIR", "--out", "OUT"], "folder"),
+        (["text-following", "--data", "DIR", "--out", "OUT"], "folder"),
+        (["train", "--preset", "default", "--data", "DIR", "--out", "OUT"], "file"),
+        (["data", "synth", "--out", "OUT"], "file"),
+        (["recognizer", "train", "--data", "DIR", "--out", "OUT"], "file"),
+    ],
+)
+def test_every_output_is_checked_first(args: list[str], taken: str, tmp_path) -> None:  # noqa: ANN001
+    """An output path that is already the wrong kind of thing is refused before any work."""
+    seq = tmp_path / "seq.npz"
+    seq.write_bytes(b"")  # never read: the output is checked first
+    data = tmp_path / "data"
+    data.mkdir()
+    out = tmp_path / "taken"
+    if taken == "folder":
+        out.mkdir()
+    else:
+        out.write_text("keep me")
+    names = {"SEQ": str(seq), "DIR": str(data), "OUT": str(out)}
+    result = CliRunner().invoke(app, [names.get(a, a) for a in args])
+    assert result.exit_code == 2, result.output
+    assert f"is a {taken}" in result.output, result.output
+    assert out.is_dir() if taken == "folder" else out.read_text() == "keep me"

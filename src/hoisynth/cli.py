@@ -331,6 +331,7 @@ def hands_render(
     height: Annotated[int, typer.Option(help="Image height in pixels.")] = 480,
 ) -> None:
     """Render a hand in a library pose to a PNG (offscreen, no GPU)."""
+    _check_output_file(out)
     import torch
 
     from hoisynth.hands.openhand import openhand_pose
@@ -468,6 +469,7 @@ def objects_export(
     out: Annotated[Path, typer.Option("--out", "-o", help="Mesh file to write (.obj/.ply/.stl).")],
 ) -> None:
     """Write a built-in object's mesh to a file."""
+    _check_output_file(out)
     from hoisynth._io import atomic_write_bytes
     from hoisynth.data.objects import builtin_object
 
@@ -502,6 +504,7 @@ def render(
     mano_dir: ManoDirOption = None,
 ) -> None:
     """Render a sequence offscreen to a video, GIF or key-frame strip (no GPU, no display)."""
+    _check_output_file(out)
     from hoisynth.viz.video import render_file
 
     hand = _sequence_hand_model([sequence], hand_model, mano_dir) if sequence.is_file() else None
@@ -537,6 +540,7 @@ def export_html_cmd(
     title: Annotated[str | None, typer.Option(help="Page title.")] = None,
 ) -> None:
     """Write one self-contained HTML page that plays the sequence(s) offline in any browser."""
+    _check_output_file(out)
     from hoisynth.data.sequence import HOISequence
     from hoisynth.viz.web import export_html
 
@@ -558,6 +562,7 @@ def eval_cmd(
     mano_dir: ManoDirOption = None,
 ) -> None:
     """Physical, motion and text-controllability metrics of a folder of sequences."""
+    _check_output_file(out)
     from hoisynth.eval import evaluate_folder
 
     report = evaluate_folder(
@@ -599,6 +604,7 @@ def benchmark(
     mano_dir: ManoDirOption = None,
 ) -> None:
     """Paper-style table: ground truth and models (AR, FID, KID, DIV, MM, physics, motion)."""
+    _check_output_file(out)
     import shlex
     import sys
 
@@ -649,6 +655,7 @@ def text_following(
     mano_dir: ManoDirOption = None,
 ) -> None:
     """Text following on unseen objects: hand accuracy, held-while-moved, penetration."""
+    _check_output_file(out)
     import json
 
     from hoisynth._io import atomic_write_text
@@ -680,6 +687,7 @@ def recognizer_train(
     mano_dir: ManoDirOption = None,
 ) -> None:
     """Train the GRU action recognizer on ground-truth motions and report its accuracy."""
+    (_check_output_file if out.suffix == ".safetensors" else _check_output_folder)(out)
     from hoisynth.eval.recognition import RecognizerConfig, evaluate_recognizer, train_recognizer
     from hoisynth.hands import HandModelSet
 
@@ -766,6 +774,8 @@ def train(
     recorded in the checkpoints and model.json. Runs data-parallel by itself under torchrun
     (gloo on CPU, NCCL on GPU).
     """
+    if out is not None:
+        _check_output_folder(out)
     from hoisynth.training import train_command
     from hoisynth.training.config import list_presets as presets
 
@@ -802,6 +812,13 @@ def _check_output_folder(out: Path) -> None:
     parent = next((p for p in (out, *out.parents) if p.exists()), Path("."))
     if not parent.is_dir() or not os.access(parent, os.W_OK):
         raise HoisynthError(f"--out {out}: cannot write in {parent}; choose another folder")
+
+
+def _check_output_file(out: Path) -> None:
+    """An output file's path must not be a folder, and its folder must be writable."""
+    if out.is_dir():
+        raise HoisynthError(f"--out {out} is a folder; give a file name, e.g. {out / 'out'}")
+    _check_output_folder(out.parent)
 
 
 def _progress_bar(total: int, desc: str, unit: str = "it"):  # noqa: ANN202 - tqdm
@@ -1006,6 +1023,7 @@ def data_synth(
     ] = None,
 ) -> None:
     """Generate the synthetic HOI dataset (the embedded default training data)."""
+    _check_output_folder(out)
     from hoisynth.data.synth.generate import SynthConfig, generate_dataset
 
     if num < 0 or num_test < 0:
@@ -1037,6 +1055,7 @@ def data_prepare_grab(
     mirror: Annotated[bool, typer.Option(help="Add left/right mirrored copies.")] = True,
 ) -> None:
     """Convert raw GRAB sequences to HOISequence files with DiffH2O texts and splits."""
+    _check_output_folder(out)
     from hoisynth.data.grab import prepare_grab
 
     result = prepare_grab(grab_dir, mano_dir, annotations, out, fps=fps, mirror=mirror)

@@ -205,7 +205,10 @@ def dataset_stats(
         stats.per_split[split] = {
             "sequences": float(len(qs)),
             "mean_penetration_mm": float(np.mean([q.mean_penetration for q in qs]) * 1000),
-            "hold_contact_ratio": float(np.nanmean([q.hold_contact_ratio for q in qs])),
+            # nan where no sequence has holding intervals (GRAB labels none)
+            "hold_contact_ratio": float(np.mean(held))
+            if (held := [q.hold_contact_ratio for q in qs if q.hold_frames])
+            else float("nan"),
         }
     return stats
 
