@@ -284,3 +284,13 @@ def test_mano_missing_is_one_line_naming_flag_and_env(tmp_path: Path) -> None:
     with pytest.raises(MissingAssetError, match="--mano-dir.*HOISYNTH_MANO_DIR") as info:
         create("mano", tmp_path / "nowhere")
     assert "\n" not in str(info.value)
+
+
+def test_grasp_guidance_synthesises_with_the_models_hand(run: Run) -> None:
+    out = run.root / "guided"
+    mesh = run.grab.root / "tools/object_meshes/contact_meshes/mug.ply"
+    ok(cli("generate", "The person picks up the mug with their right hand.", "--object", mesh,
+           "--checkpoint", run.model, "--mano-dir", run.mano, "--steps", "2",
+           "--grasp-ref", "synth", "--out", out))  # fmt: skip
+    seq = HOISequence.load(out / "sample_00.npz")
+    assert seq.hand_model == "mano" and seq.metadata["grasp_guidance"] is True

@@ -245,21 +245,26 @@ def bench_generate(
         cmd += ["--threads", str(threads)] if threads else []
         runs = []
         for _ in range(processes):
+            start = time.perf_counter()
             done = subprocess.run(cmd, capture_output=True, text=True)
+            wall = time.perf_counter() - start
             if done.returncode != 0:
                 raise HoisynthError(f"a timed process failed: {done.stderr.strip()[-300:]}")
-            runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
-        for key in ("load_s", "first_sequence_s", "end_to_end_s"):
+            runs.append({**json.loads(done.stdout.strip().splitlines()[-1]), "process_s": wall})
+        labels = {"load_s": "imports + model load", "first_sequence_s": "first sequence",
+                  "end_to_end_s": "end to end (imports, load, first sequence)",
+                  "process_s": "whole process (interpreter start to exit)"}  # fmt: skip
+        for key, label in labels.items():
             vals = [r[key] for r in runs]
-            typer.echo(f"{key[:-2].replace('_', ' ')}: median {statistics.median(vals):.3f} s "
+            typer.echo(f"{label}: median {statistics.median(vals):.3f} s "
                        f"(min {min(vals):.3f}, max {max(vals):.3f}) over {processes} processes")  # fmt: skip
         fast = runs[-1]
         typer.echo(f"shipped mesh/SDF/BPS used: {fast['shipped_mesh']}/{fast['shipped_sdf']}/"
                    f"{fast['shipped_bps']}; mesh libraries imported: "
                    f"{', '.join(fast['mesh_libraries']) or 'none'}")  # fmt: skip
         return
+    t0 = time.perf_counter()  # before torch is imported (set_threads imports it)
     num_threads = set_threads(threads)
-    t0 = time.perf_counter()
     from hoisynth.pipeline import HOIPipeline
 
     pipe = HOIPipeline.from_pretrained(checkpoint)
@@ -951,19 +956,21 @@ def generate(
         [obj or object_ for _, obj in jobs], _mesh_options(units, scale, up, repair)
     )
     reference = None
-    if grasp_ref == "synth":
-        from hoisynth.data.texts import parse_hands_from_text
-
-        named = parse_hands_from_text(jobs[0][0]) or "right"
-        sides = ("right", "left") if named == "both" else (named,)
-        reference = GraspReference.synthesize(objects[jobs[0][1] or object_], sides)
-    elif grasp_ref:
+    if grasp_ref and grasp_ref != "synth":
         reference = GraspReference.load(grasp_ref)
     t0 = time.perf_counter()
     pipe = HOIPipeline.from_pretrained(
         checkpoint, hand_model=_check_hand_name(hand_model), mano_dir=mano_dir
     )
     load_s = time.perf_counter() - t0
+    if grasp_ref == "synth":  # with the model's own hand model (OpenHand or MANO)
+        from hoisynth.data.texts import parse_hands_from_text
+        from hoisynth.hands import create
+
+        named = parse_hands_from_text(jobs[0][0]) or "right"
+        sides = ("right", "left") if named == "both" else (named,)
+        hand = create(pipe.hand_model.name, mano_dir, flat_hand_mean=True)
+        reference = GraspReference.synthesize(objects[jobs[0][1] or object_], sides, hand)
     config = GenerationConfig(
         sampler=sampler, steps=steps, guidance_scale=guidance_scale, join=join,
         grasp_guidance_scale=grasp_guidance_scale, num_frames=frames,
