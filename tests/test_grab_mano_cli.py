@@ -22,6 +22,7 @@ from grab_fixture import FakeGrab, write_fake_grab
 from hoisynth.cli import app
 from hoisynth.data.index import DatasetIndex, DatasetIndexError, IndexRecord
 from hoisynth.data.sequence import HOISequence
+from hoisynth.errors import HoisynthError
 from hoisynth.hands import HandModelSet, create
 from hoisynth.training.checkpoint import resolve_checkpoint
 from mano_fixture import write_fake_mano_dir
@@ -286,11 +287,35 @@ def test_mano_missing_is_one_line_naming_flag_and_env(tmp_path: Path) -> None:
     assert "\n" not in str(info.value)
 
 
-def test_grasp_guidance_synthesises_with_the_models_hand(run: Run) -> None:
+def test_grasp_guidance_synthesises_with_the_models_hand(
+    run: Run, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--grasp-ref synth`` runs the grasp synthesiser with the model's own hand (MANO here).
+
+    The fixture's fake MANO has its fingers on a line (no palm orientation), so the synthesiser
+    itself is replaced by the grasp of a prepared GRAB sequence; that it refuses such a hand in
+    one line is checked too."""
+    from hoisynth.pipeline import GraspReference
+
+    seen = []
+    reference = GraspReference.from_sequence(
+        HOISequence.load(next(run.data.glob("*.npz"))), sides=("right",),
+        hand_model=create("mano", run.mano, flat_hand_mean=True),
+    )  # fmt: skip
+
+    def fake_synthesize(obj, sides, hand_model=None, **kwargs):  # noqa: ANN001, ANN003, ANN202
+        seen.append((hand_model.name, sides))
+        return reference
+
+    real_synthesize = GraspReference.synthesize
+    monkeypatch.setattr(GraspReference, "synthesize", fake_synthesize)
     out = run.root / "guided"
     mesh = run.grab.root / "tools/object_meshes/contact_meshes/mug.ply"
     ok(cli("generate", "The person picks up the mug with their right hand.", "--object", mesh,
            "--checkpoint", run.model, "--mano-dir", run.mano, "--steps", "2",
            "--grasp-ref", "synth", "--out", out))  # fmt: skip
+    assert seen == [("mano", ("right",))]
     seq = HOISequence.load(out / "sample_00.npz")
     assert seq.hand_model == "mano" and seq.metadata["grasp_guidance"] is True
+    with pytest.raises(HoisynthError, match="on a line"):
+        real_synthesize("mug_small", ("right",), create("mano", run.mano, flat_hand_mean=True))

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from hoisynth.errors import HoisynthError
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from hoisynth.geometry.sdf_grid import SDFGrid
@@ -190,14 +191,25 @@ class GraspSynthesizer:
         k = out.joints[0].detach().double().numpy()
         wrist, index, pinky, middle = k[0], k[5], k[17], k[9]
         finger = _unit(middle - wrist)
-        normal = _unit(np.cross(index - wrist, pinky - wrist))
+        across = np.cross(index - wrist, pinky - wrist)
+        if np.linalg.norm(across) < 1e-9 or np.linalg.norm(finger) < 1e-9:
+            raise HoisynthError(
+                f"the {self.hand.name} hand's flat-hand keypoints lie on a line, so its palm has "
+                "no orientation; use real MANO files (--mano-dir) or the openhand model"
+            )
+        normal = _unit(across)
         if side == "left":
             normal = -normal
         fist = torch.as_tensor(self.library("fist", side), dtype=self.hand.dtype)[None]
         tips_fist = self._pose_forward(zero, fist, zero, side).joints[0, [8, 12]].detach().numpy()
         if np.dot(tips_fist.mean(0) - k[[8, 12]].mean(0), normal) < 0:
             normal = -normal
-        thumb = _unit(_project_perp(k[4] - wrist, finger))
+        # An orthonormal frame whatever the hand's proportions: the thumb axis is normal x finger,
+        # on the side of the thumb tip (the tip may lie nearly along the fingers).
+        normal = _unit(_project_perp(normal, finger))
+        thumb = _unit(np.cross(normal, finger))
+        if np.dot(thumb, k[4] - wrist) < 0:
+            thumb = -thumb
         centre = 0.5 * (wrist + middle) * 0.8 + 0.01 * normal
         return centre, normal, finger, thumb
 
