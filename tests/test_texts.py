@@ -20,11 +20,10 @@ from hoisynth.data.texts import (
     ActionStep,
     TextLabels,
     generate_texts,
-    parse_action_from_text,
-    parse_hands_from_text,
     phrase_counts,
 )
 from hoisynth.errors import AnnotationError
+from hoisynth.text.prompt import parse_action_from_text, parse_hands_from_text
 from real_annotations import REAL, real_annotation_dir
 
 REPO = Path(__file__).resolve().parents[1]

@@ -964,7 +964,7 @@ def generate(
     )
     load_s = time.perf_counter() - t0
     if grasp_ref == "synth":  # with the model's own hand model (OpenHand or MANO)
-        from hoisynth.data.texts import parse_hands_from_text
+        from hoisynth.text.prompt import parse_hands_from_text
         from hoisynth.hands import create
 
         named = parse_hands_from_text(jobs[0][0]) or "right"

@@ -585,7 +585,7 @@ class HOIPipeline:
         """(grasp frames, frames) for ``text`` when the config gives none: the training medians
         of the action the prompt names (``model.json``'s ``lengths_by_action``), else of all
         training sequences."""
-        from hoisynth.data.texts import parse_action_from_text
+        from hoisynth.text.prompt import parse_action_from_text
 
         n_g = int(self.full.info.get("median_grasp_frames", 35))
         n = int(self.full.info.get("median_frames", 150))
@@ -756,8 +756,8 @@ class HOIPipeline:
         (sampling runs all samples as one batch; decoding and refinement one by one). A prompt
         that does not look English gets a :class:`PromptWarning` (the encoder is English-only).
         """
-        from hoisynth.data.texts import parse_hands_from_text
         from hoisynth.text.language import language_warning
+        from hoisynth.text.prompt import parse_hands_from_text
 
         cfg = config or GenerationConfig()
         text = check_prompt(text)

@@ -25,8 +25,9 @@ eight test objects were not used):
   ``"the <person|human|...> <takes|grabs|grips|grasps> the <object>."`` without a hand; the grasp
   captions here add the hand (synthetic labels know it) and keep the gender-neutral subjects.
 
-:func:`parse_hands_from_text` and :func:`parse_action_from_text` read hands and action class back
-from a caption (for text-controllability checks like DiffH2O's Table 5). For a hand-to-hand pass
+:func:`hoisynth.text.prompt.parse_hands_from_text` and ``parse_action_from_text`` read hands and
+action class back from a caption (for text-controllability checks like DiffH2O's Table 5; a test
+checks they give these labels on every caption written here). For a hand-to-hand pass
 the text names both hands, so its hands read back as ``"both"``; :attr:`TextLabels.hands_used`
 gives that union, while :attr:`TextLabels.hands` may name the first hand.
 """
@@ -678,6 +679,8 @@ def _detailed(labels: TextLabels, pick: _Picker) -> str:
         suffix = f", {lead} {_with_hand(single, pick)}"
     clauses = [narrator.clause(step) for step in labels.plan]
     body = _join(clauses, pick) + suffix
+    from hoisynth.text.prompt import parse_action_from_text  # the reader of these captions
+
     if labels.action == "pick_place_repeat" and parse_action_from_text(body) != labels.action:
         body += ", repeating this several times"
     return _sentence(body)
@@ -770,105 +773,6 @@ def generate_texts(
             texts.append(texts[len(texts) % max(1, len(set(texts)))])
         out[level] = texts
     return out
-
-
-# "toy": GRAB's descriptions of the toy-hand object read "their right toy hand" (an edit slip).
-_HAND_SKIP = {"and", "or", ",", "right", "left", "both", "then", "toy"}
-_HAND_LIST = re.compile(r"\bhands\s*:\s*((?:right|left|both|and|or|,|\s)+)")
-_BOTH_PATTERNS = re.compile(
-    r"\b(?:both|two|each of (?:their|the)) hands?\b|\bother hand\b|\bone hand to the other\b"
-    r"|\bhand to hand\b|\bbimanual(?:ly)?\b|\beither hand\b"
-)
-
-
-def parse_hands_from_text(text: str) -> str | None:
-    """Which hand(s) a caption names: ``"right"``, ``"left"``, ``"both"`` or None.
-
-    "right"/"left" count only when they qualify a hand ("their right hand", "right and left
-    hands", "the left, right, or both hands"); "on their right" (a side) does not. "Both
-    hands", "the other hand" or naming right and left give ``"both"``.
-    """
-    lowered = text.lower()
-    if _BOTH_PATTERNS.search(lowered):
-        return "both"
-    tokens = re.findall(r"[a-z]+|,", lowered)
-    sides: set[str] = set()
-    for listed in _HAND_LIST.findall(lowered):  # "alternating hands: right, both, right"
-        words = set(re.findall(r"[a-z]+", listed))
-        if "both" in words:
-            return "both"
-        sides |= words & {"right", "left"}
-    for i, token in enumerate(tokens):
-        if token not in ("right", "left"):
-            continue
-        j = i + 1
-        while j < len(tokens) and tokens[j] in _HAND_SKIP:
-            j += 1
-        if j < len(tokens) and tokens[j] in ("hand", "hands", "handed"):
-            sides.add(token)
-    return _sides_name(sides) if sides else None
-
-
-_ACTION_PATTERNS: tuple[tuple[str, re.Pattern[str]], ...] = tuple(
-    (name, re.compile(pattern))
-    for name, pattern in (
-        (
-            "handover",
-            r"\bsomeone\b|\bsomebody\b|\banother person\b|\ba person (?:on|across|in front|next)"
-            r"|\bgives?\b|\boffers?\b|\bhands? over\b|\bhands? (?:it|them) to\b",
-        ),
-        ("drink", r"\bdrinks?\b|\bdrinking\b|\bsips?\b|\bmouth\b"),
-        ("pour", r"\bpours?\b|\bpouring\b|\btilts?\b|\btips?\b"),
-        ("shake", r"\bshakes?\b|\bshaking\b"),
-        (
-            "turn_over",
-            r"\bturns? (?:it|them|the [a-z]+(?: [a-z]+)?) over\b|\bflips?\b|\bupside down\b",
-        ),
-        (
-            "inspect",
-            r"\binspect|\bexamin|\brotat|\blooks? (?:closely )?at\b|\bin front of their eyes\b"
-            r"|\ball sides\b",
-        ),
-        (
-            "pass",
-            r"\boffhands?\b|\bone hand to the other\b|\bhand to hand\b|\bbetween (?:their|both) "
-            r"hands\b|\bto the other hand\b|\b(?:passes|transfers|switches|shifts|swaps|moves)\b"
-            r"[^.]*?\bto (?:their|the) (?:other|right|left) hand\b",
-        ),
-        (
-            "pick_place_repeat",
-            r"\brepeated(?:ly)?\b|\brepeat(?:s|ing)?\b|\brepetitive(?:ly)?\b|\bseveral times\b"
-            r"|\bmultiple times\b|\bagain\b|\btimes in a row\b|\balternat",
-        ),
-        (
-            "move",
-            r"\bmoves? (?:it|them|the [a-z]+(?: [a-z]+)?) (?:over )?to\b|\bslides?\b|\brelocat"
-            r"|\bnew (?:spot|place|position|location)\b|\banother spot\b",
-        ),
-        (
-            "lift_place",
-            r"\blifts?\b|\bpicks? (?:up\b|(?:it|them) up\b)|\bplaces?\b|\bputs?\b|\bsets?\b"
-            r"|\braises?\b|\bgrabs?\b|\btakes?\b|\bgrasps?\b|\breturns?\b",
-        ),
-    )
-)
-
-
-def parse_action_from_text(text: str) -> str | None:
-    """The action class a caption describes, or None when none is recognised.
-
-    Classes are tried from the most specific (handing to someone, drinking, pouring, shaking,
-    turning over, inspecting, hand-to-hand passing, repetition, moving) to plain lift-and-place,
-    since one description often chains several of them. A bare "passes the X" with no hand named
-    is a handover, as in DiffH2O's GRAB labels (their ``pass`` is handing to someone).
-    """
-    lowered = text.lower()
-    for name, pattern in _ACTION_PATTERNS:
-        if pattern.search(lowered):
-            return name
-        if name == "pass" and re.search(r"\bpass(?:es)?\b", lowered) and "hand" not in lowered:
-            return "handover"
-    return None
 
 
 def phrase_counts(sentences: Iterable[str], n: int) -> Counter[str]:

@@ -5,7 +5,7 @@ corresponds to the prompted hand to gauge controllability", reported per prompte
 left, both) and in total. Our reading:
 
 - The prompted hands come from the motion's detailed text with
-  :func:`hoisynth.data.texts.parse_hands_from_text` (``"right"``, ``"left"``, ``"both"``); prompts
+  :func:`hoisynth.text.prompt.parse_hands_from_text` (``"right"``, ``"left"``, ``"both"``); prompts
   that name no hand are left out (DiffH2O reports n/a for simple prompts, which name none).
 - The active hands of the motion come from contact
   (:func:`hoisynth.eval.motion.active_hands`); a motion in which no hand acts is wrong.
@@ -22,8 +22,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from hoisynth.data.texts import parse_hands_from_text
 from hoisynth.errors import EvaluationError
+from hoisynth.text.prompt import parse_hands_from_text
 
 __all__ = ["ControllabilityResult", "prompt_of", "text_controllability"]
 

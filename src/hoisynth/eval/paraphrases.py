@@ -1,0 +1,123 @@
+"""The paraphrase set: prompts written by hand in words the synthetic captions do not use.
+
+``assets/prompts/paraphrases_v1.tsv`` holds 205 sentences for the unseen test objects, each
+with its action class and named hands, in two halves: ``dev`` (its failures guided the design
+of :mod:`hoisynth.text.prompt`) and ``test`` (only measured). It is never used for training.
+:func:`template_overlap` tells which sentences share a word 4-gram with the caption generator's
+output (common English such as "back on the table" does), so figures can be given for the
+sentences that share none too.
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from hoisynth.errors import HoisynthError
+
+PARAPHRASE_FILE = (
+    Path(__file__).resolve().parent.parent / "assets" / "prompts" / "paraphrases_v1.tsv"
+)
+SPLITS = ("dev", "test")
+_HANDS = ("right", "left", "both", "none")
+
+
+@dataclass(frozen=True)
+class ParaphrasePrompt:
+    """One sentence of the set: ``hands`` is ``"none"`` where the sentence names no hand."""
+
+    split: str
+    action: str
+    hands: str
+    object: str
+    text: str
+
+
+def load_paraphrase_set(
+    split: str | None = None, path: str | Path = PARAPHRASE_FILE
+) -> list[ParaphrasePrompt]:
+    """The set's sentences (``split`` "dev" or "test", None: both), in file order."""
+    from hoisynth.data.objects import list_builtin_objects
+    from hoisynth.text.prompt import ACTION_CLASSES
+
+    if split is not None and split not in SPLITS:
+        raise HoisynthError(f"unknown paraphrase split {split!r}; use 'dev' or 'test'")
+    path = Path(path)
+    if not path.is_file():
+        raise HoisynthError(f"paraphrase file {path} not found; reinstall hoisynth")
+    lines = [
+        line for line in path.read_text(encoding="utf-8").splitlines() if not line.startswith("#")
+    ]
+    rows = []
+    objects = set(list_builtin_objects())
+    for number, row in enumerate(csv.DictReader(lines, delimiter="\t"), start=2):
+        prompt = ParaphrasePrompt(**{k: (v or "").strip() for k, v in row.items()})
+        if (
+            prompt.split not in SPLITS
+            or prompt.action not in ACTION_CLASSES
+            or prompt.hands not in _HANDS
+            or prompt.object not in objects
+            or not prompt.text
+        ):
+            raise HoisynthError(f"{path.name} row {number} has a bad label: {row}; fix the row")
+        if split is None or prompt.split == split:
+            rows.append(prompt)
+    return rows
+
+
+def _four_grams(text: str) -> set[str]:
+    words = re.findall(r"[a-z']+", text.lower())
+    return {" ".join(words[i : i + 4]) for i in range(len(words) - 3)}
+
+
+def template_overlap(prompts: Iterable[ParaphrasePrompt], seeds: int = 20) -> list[bool]:
+    """Per prompt, whether it shares a word 4-gram with the synthetic captions of its object's
+    display names (all action classes and hands, ``seeds`` draws of 4 captions per level)."""
+    import numpy as np
+
+    from hoisynth.data.texts import generate_texts
+
+    prompts = list(prompts)
+    grams: set[str] = set()
+    for labels in _all_text_labels():
+        for seed in range(seeds):
+            for captions in generate_texts(labels, np.random.default_rng(seed), n=4).values():
+                for caption in captions:
+                    grams |= _four_grams(caption)
+    return [bool(_four_grams(p.text) & grams) for p in prompts]
+
+
+def _all_text_labels():  # noqa: ANN202 - list[TextLabels]
+    """One TextLabels per action class and hand for every test object's display name."""
+    from hoisynth.data.texts import ActionStep, TextLabels
+
+    names = ("mug", "apple", "toy train", "elephant", "alarm clock", "small pyramid",
+             "medium cylinder", "large torus")  # fmt: skip
+    plans = {
+        "lift_place": lambda h: [("lift", h, None), ("place", h, "table")],
+        "pick_place_repeat": lambda h: [("pick_place_repeat", h, None)],
+        "pass": lambda h: [
+            ("lift", "right", None),
+            ("pass", "right->left", None),
+            ("place", "left", "table"),
+        ],  # fmt: skip
+        "handover": lambda h: [("lift", h, None), ("handover", h, "right_shoulder")],
+        "inspect": lambda h: [("lift", h, None), ("inspect", h, None), ("place", h, "table")],
+        "drink": lambda h: [("lift", h, None), ("drink", h, None), ("place", h, "table")],
+        "pour": lambda h: [("lift", h, None), ("pour", h, None), ("place", h, "table")],
+        "shake": lambda h: [("lift", h, None), ("shake", h, None), ("place", h, "table")],
+        "move": lambda h: [("lift", h, None), ("move", h, "new_place")],
+        "turn_over": lambda h: [("lift", h, None), ("turn_over", h, None), ("place", h, "table")],
+    }
+    out = []
+    for name in names:
+        for action, plan in plans.items():
+            for hand in ("right", "left", "both"):
+                if action == "pass" and hand != "right":
+                    continue
+                steps = tuple(ActionStep(*step) for step in plan(hand))
+                out.append(TextLabels(name, action, steps, "both" if action == "pass" else hand))
+    return out
