@@ -146,6 +146,26 @@ def bench_geometry(
     typer.echo(format_table(rows))
 
 
+@bench_app.command("reconstruct")
+@user_errors
+def bench_reconstruct(
+    data: Annotated[Path, typer.Option(help="Synthetic dataset folder (its test split is used).")],
+    num: Annotated[int, typer.Option(help="Sequences to reconstruct.")] = 20,
+    noise: Annotated[str, typer.Option(help="Comma-separated keypoint noise levels in mm.")] = (
+        "0,5,10,20"
+    ),
+    seed: Annotated[int, typer.Option(help="Noise seed (same seed, same figures).")] = 0,
+) -> None:
+    """Reconstruct noisy tracks of ground-truth sequences: MPJPE, transitions, object, contact."""
+    from hoisynth.reconstruct.bench import format_table, load_sequences, run_reconstruct_benchmark
+
+    levels = [float(x) for x in noise.split(",") if x.strip()]
+    seqs = load_sequences(data, num)
+    if not seqs:
+        raise HoisynthError(f"--data {data} holds no sequences; run hoisynth data synth first")
+    typer.echo(format_table(run_reconstruct_benchmark(seqs, levels, seed=seed)))
+
+
 @bench_app.command("sampling")
 @user_errors
 def bench_sampling(
@@ -1071,6 +1091,34 @@ def data_prepare_grab(
     typer.echo(
         f"wrote {len(result.written)} sequences ({len(result.skipped)} already there) to {out}"
     )
+
+
+@data_app.command("reconstruct")
+@user_errors
+def data_reconstruct(
+    tracks: Annotated[Path, typer.Option(help="Folder of .npz hand-track files.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Empty folder for the dataset.")],
+    object_: Annotated[
+        Path | None, typer.Option("--object", help="Object mesh file (unless in the tracks).")
+    ] = None,
+    hand_model: Annotated[str, typer.Option(help="Hand model: openhand or mano.")] = "openhand",
+    mano_dir: ManoDirOption = None,
+) -> None:
+    """Hand-object sequences from tracked hands (docs/reconstruction.md): report per file."""
+    _check_output_folder(out)
+    from hoisynth import hands
+    from hoisynth.geometry.mesh import ObjectMesh
+    from hoisynth.reconstruct.folder import reconstruct_folder
+
+    hand = hands.create(hands.check_name(hand_model), mano_dir, flat_hand_mean=True)
+    mesh = ObjectMesh.load(object_) if object_ is not None else None
+    total = len(list(tracks.glob("*.npz"))) if tracks.is_dir() else 0
+    with _progress_bar(total, "reconstruct", "seq") as bar:
+        results = reconstruct_folder(tracks, out, hand, mesh, progress=lambda _r: bar.update(1))
+    for r in results:
+        typer.echo(f"{r.name}: " + ("accepted" if r.accepted else f"rejected: {r.reason}"))
+    ok = sum(r.accepted for r in results)
+    typer.echo(f"accepted {ok} of {len(results)}; wrote {out / 'index.json'}, {out / 'report.json'}")
 
 
 @data_app.command("stats")

@@ -56,6 +56,17 @@ TABLE_METRICS: tuple[str, ...] = (
 )  # fmt: skip
 
 
+def table_metrics(protocols: tuple[str, ...] | list[str] = ("hoisynth",)) -> tuple[str, ...]:
+    """:data:`TABLE_METRICS` with the physical block (IV, ID, CR) replaced by the columns of
+    the named protocols, in order (:mod:`hoisynth.eval.protocols`)."""
+    from hoisynth.eval.protocols import protocol_columns
+
+    block = ("iv_cm3", "id_max_mm", "cr")
+    at = TABLE_METRICS.index(block[0])
+    rest = tuple(k for k in TABLE_METRICS if k not in block)
+    return rest[:at] + protocol_columns(protocols) + rest[at:]
+
+
 @dataclass(frozen=True)
 class BenchmarkModel:
     """One table row: a name, a model folder (or ``"default"``) and how to sample it.
@@ -339,6 +350,8 @@ def run_benchmark(
         "recognizer": str(cfg.recognizer),
         "frame_stride": cfg.eval.physical.frame_stride,
         "pitch_m": cfg.eval.physical.pitch_m,
+        "protocols": list(cfg.eval.protocols),
+        "shell_voxels": cfg.eval.shell_voxels,
         "models": [m.__dict__ for m in models],
         "per_action_ar": per_action,
         "seed": cfg.seed,
@@ -431,7 +444,8 @@ def save_benchmark(report: EvalReport, out: str | Path, command: str | None = No
 
     paths = report.save(out)
     base = paths[0].with_suffix("")
-    keys = [k for k in TABLE_METRICS if any(k in r for r in report.rows.values())]
+    protocols = report.metadata.get("protocols") or ["hoisynth"]
+    keys = [k for k in table_metrics(protocols) if any(k in r for r in report.rows.values())]
     text = report.to_markdown(keys)
     if command:
         text += f"\nCommand: `{command}`\n"
@@ -440,7 +454,9 @@ def save_benchmark(report: EvalReport, out: str | Path, command: str | None = No
         f"\n{meta['items']} {meta['split']} items, {meta['repetitions']} repetition(s) x "
         f"{meta['samples_per_item']} sample(s) per model; FID/KID against {meta['reference_items']} "
         f"ground-truth {meta['reference_split']} motions; physical metrics every "
-        f"{meta['frame_stride']} frame(s) at {meta['pitch_m'] * 1000:g} mm pitch.\n"
+        f"{meta['frame_stride']} frame(s) at {meta['pitch_m'] * 1000:g} mm pitch; "
+        f"protocols {', '.join(protocols)}"
+        f"{' (IV by surface-shell voxels)' if meta.get('shell_voxels') else ''}.\n"
     )
     atomic_write_text(paths[0], text)
     table = {

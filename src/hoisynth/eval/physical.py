@@ -364,6 +364,8 @@ class HandPhysicalMetrics:
         ivu_cm: (F,) ``iv / (contact_ratio * area)`` in cm, NaN on frames without contact.
         joint_min_distance_m: (F,) smallest signed distance of the hand's 21 keypoints to the
             object (NaN when no joints were given).
+        surface_vertices: (F,) int64 vertices with *unsigned* distance ``|d| < delta`` (inside
+            or outside; DiffH2O's released contact count, :mod:`hoisynth.eval.protocols`).
     """
 
     side: str
@@ -379,6 +381,7 @@ class HandPhysicalMetrics:
     in_contact: np.ndarray
     ivu_cm: np.ndarray
     joint_min_distance_m: np.ndarray
+    surface_vertices: np.ndarray | None = None
 
     @property
     def contact_frames(self) -> np.ndarray:
@@ -526,6 +529,7 @@ def hand_physical_metrics(
     depth_max = depth.max(axis=1)
     depth_mean = np.divide(depth.sum(axis=1), n_pen, out=np.zeros(n), where=n_pen > 0)
     n_contact = (sd <= delta).sum(axis=1)
+    n_surface = (np.abs(sd) < delta).sum(axis=1)  # exact where |d| may be < delta
     ratio = n_contact / float(nv)
 
     if cfg.iv_method == "scanline":
@@ -565,6 +569,7 @@ def hand_physical_metrics(
         in_contact=n_contact >= cfg.in_contact_min_vertices,
         ivu_cm=ivu,
         joint_min_distance_m=joint_min,
+        surface_vertices=n_surface.astype(np.int64),
     )
 
 
@@ -668,6 +673,7 @@ def physical_metrics(
     object_mesh: ObjectMesh | None = None,
     config: PhysicalConfig | None = None,
     interaction_start: int | None = None,
+    frames: np.ndarray | list[int] | None = None,
 ) -> SequencePhysicalMetrics:
     """All physical metrics of a ``HOISequence`` (see the module docstring for definitions).
 
@@ -678,6 +684,9 @@ def physical_metrics(
         config: settings (pitch, contact threshold, frame stride, ...).
         interaction_start: first interaction frame for Phy (default: see
             :func:`interaction_start_frame`).
+        frames: evaluate exactly these frame indices (increasing, unique, in range) instead of
+            every ``config.frame_stride``-th frame (the papers' protocols pick their own frames,
+            :mod:`hoisynth.eval.protocols`).
 
     Returns:
         A :class:`SequencePhysicalMetrics`; ``.summary()`` gives the flat per-sequence numbers.
@@ -687,7 +696,14 @@ def physical_metrics(
     mesh = object_mesh if object_mesh is not None else object_mesh_of(seq)
     prepared = prepare_object(mesh, cfg)
     t = int(seq.num_frames)  # type: ignore[attr-defined]
-    frames = np.arange(0, t, int(cfg.frame_stride), dtype=np.int64)
+    if frames is None:
+        frames = np.arange(0, t, int(cfg.frame_stride), dtype=np.int64)
+    else:
+        frames = np.asarray(frames, np.int64).reshape(-1)
+        if frames.size == 0 or frames[0] < 0 or frames[-1] >= t or np.any(np.diff(frames) <= 0):
+            raise EvaluationError(
+                f"frames must be increasing, unique indices in [0, {t}); got {frames.tolist()}"
+            )
     with torch.inference_mode():
         outputs = seq.hand_outputs(hand_model, frames=frames)  # type: ignore[attr-defined]
     if not outputs:

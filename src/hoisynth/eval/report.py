@@ -46,6 +46,7 @@ from hoisynth.eval.motion import (
     reference_motion_metrics,
 )
 from hoisynth.eval.physical import PhysicalConfig, SequencePhysicalMetrics, physical_metrics
+from hoisynth.eval.protocols import PROTOCOLS, protocol_metrics
 
 __all__ = [
     "METRICS",
@@ -105,6 +106,11 @@ METRICS: dict[str, MetricInfo] = {
     "mm": MetricInfo("MM", "feat", "closer", "DiffH2O B.2 (closer to GT is better)"),
     "seconds": MetricInfo("s/seq", "s", "lower", "ours (generation time per sequence)"),
 }
+
+# The named protocols' columns (hoisynth.eval.protocols): "IV DiffH2O", "CR FlowHOI", ...
+for _protocol in PROTOCOLS.values():
+    for _m in _protocol.metrics:
+        METRICS.setdefault(_m.key, MetricInfo(_m.label, _m.unit, _m.better, _m.source))
 
 #: The metrics computed on action-recognizer embeddings (:mod:`hoisynth.eval.feature_metrics`).
 FEATURE_METRIC_KEYS: tuple[str, ...] = ("ar", "fid", "kid", "div", "mm")
@@ -175,6 +181,9 @@ class EvalConfig:
         trim_edges: average jerk only over frames with central differences.
         od_max_samples: cap on OD's sample count (seeded subset), None for all.
         seed: seed for OD's subset.
+        protocols: named protocols whose columns are added (:mod:`hoisynth.eval.protocols`;
+            ``"hoisynth"``, the default physical metrics, adds none).
+        shell_voxels: the protocols' IV by the released DiffH2O code's surface-shell voxels.
     """
 
     physical: PhysicalConfig = field(default_factory=PhysicalConfig)
@@ -184,6 +193,8 @@ class EvalConfig:
     trim_edges: bool = False
     od_max_samples: int | None = 2000
     seed: int = 0
+    protocols: tuple[str, ...] = ("hoisynth",)
+    shell_voxels: bool = False
 
 
 @dataclass
@@ -226,6 +237,9 @@ def evaluate_sequence(
     """Physical and motion metrics, active hands and keys of one ``HOISequence``."""
     cfg = config or EvalConfig()
     phys = physical_metrics(seq, hand_model, config=cfg.physical)
+    phys.extra.update(
+        protocol_metrics(seq, hand_model, cfg.protocols, cfg.physical, phys, None, cfg.shell_voxels)
+    )
     traj = motion_trajectories(seq, hand_model)
     active = active_hands(
         phys.in_contact(), phys.frames, phys.interaction_start, cfg.active_min_fraction
@@ -445,6 +459,8 @@ def build_report(
         "frame_stride": cfg.physical.frame_stride,
         "diversity": cfg.diversity,
         "ge_hands": cfg.ge_hands,
+        "protocols": list(cfg.protocols),
+        "shell_voxels": cfg.shell_voxels,
         "num_generated": len(generated),
         "num_reference": len(reference or []),
         "num_matched": matched,
