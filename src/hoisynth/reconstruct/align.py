@@ -1,0 +1,162 @@
+"""Hand-object alignment at the grasp frame (FlowHOI Supp. C, Eq. S1) on the differentiable SDF.
+
+Hypotheses at grasp completion: (i) the thumb and at least two more fingertip pads touch the
+object surface, (ii) no deep penetration. Steps:
+
+1. An object translation offset ``dp`` (world, metres) minimising the fingerpad-to-surface
+   distance (thumb + the two nearest other pads) plus penetration of all hand vertices, with a
+   small penalty on ``|dp|``.
+2. If the hypotheses still fail: ``dp`` and a 24-D PCA pose correction ``dtheta`` per grasping
+   hand, minimising L_dist + lambda_pen L_pen + lambda_reg L_reg (L_reg: ``|dtheta|^2`` and
+   ``|dp|^2``, deviation from the fitted pose).
+
+The caller propagates ``dp`` (to the object's poses) and ``dtheta`` (to the hand's frames around
+and during the hold).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from hoisynth.geometry.sdf_grid import SDFGrid
+from hoisynth.hands.base import HandModel
+
+__all__ = ["AlignConfig", "AlignResult", "align_grasp", "contact_ok"]
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    """Settings of :func:`align_grasp` (metres)."""
+
+    steps: int = 100
+    lr: float = 2e-3
+    lr_pose: float = 0.05
+    w_pen: float = 1.0
+    w_reg_offset: float = 10.0
+    w_reg_pose: float = 1e-3
+    contact_distance: float = 0.01
+    deep_penetration: float = 0.005
+    max_offset: float = 0.05
+
+
+@dataclass
+class AlignResult:
+    """Outcome of the alignment at one grasp frame.
+
+    Attributes:
+        offset: (3,) object translation offset in the world.
+        pose_correction: side -> (45,) axis-angle added to the hand's fitted pose.
+        tips_before, tips_after: side -> (5,) signed tip-pad distances (thumb..pinky).
+        penetration_before, penetration_after: deepest hand-vertex penetration (m, >= 0).
+        hypotheses_met: contact (thumb + 2) and no deep penetration after the alignment.
+    """
+
+    offset: np.ndarray
+    pose_correction: dict[str, np.ndarray] = field(default_factory=dict)
+    tips_before: dict[str, np.ndarray] = field(default_factory=dict)
+    tips_after: dict[str, np.ndarray] = field(default_factory=dict)
+    penetration_before: float = 0.0
+    penetration_after: float = 0.0
+    hypotheses_met: bool = False
+
+
+def contact_ok(tips: np.ndarray, distance: float) -> bool:
+    """Thumb and at least two other tips of (5,) signed distances within ``distance``."""
+    near = np.abs(tips) <= distance
+    return bool(near[0] and near[1:].sum() >= 2)
+
+
+def _pad_distance(sd_tips: torch.Tensor) -> torch.Tensor:
+    """Thumb + the two nearest other pads: mean absolute distance."""
+    others = torch.sort(sd_tips[1:].abs())[0][:2]
+    return (sd_tips[0].abs() + others.sum()) / 3.0
+
+
+def align_grasp(
+    hand: HandModel,
+    sdf: SDFGrid,
+    object_rotation: np.ndarray,
+    object_position: np.ndarray,
+    poses: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, float]],
+    config: AlignConfig = AlignConfig(),
+) -> AlignResult:
+    """Align the object (offset) and the grasping hands (PCA correction) at one frame.
+
+    Args:
+        hand: the hand model (``flat_hand_mean=True``).
+        sdf: the object's SDF in the object frame.
+        object_rotation: (3, 3), object_position: (3,): the object's pose at the grasp frame.
+        poses: side -> (global_orient (3,), hand_pose (45,), transl (3,), scale) at that frame.
+    """
+    dtype = sdf.values.dtype
+    r_o = torch.as_tensor(object_rotation, dtype=dtype)
+    p_o = torch.as_tensor(object_position, dtype=dtype)
+    sides = list(poses)
+    comps = {s: torch.as_tensor(hand.model_data(s).pca_components[:24], dtype=dtype) for s in sides}
+    tips = {s: torch.as_tensor(hand.model_data(s).tip_vertex_ids) for s in sides}
+
+    def vertices(side: str, dtheta: torch.Tensor) -> torch.Tensor:
+        go, hp, tr, sc = poses[side]
+        out = hand(torch.as_tensor(go[None], dtype=hand.dtype),
+                   torch.as_tensor(hp[None], dtype=hand.dtype) + (dtheta @ comps[side]).to(hand.dtype)[None],
+                   torch.as_tensor(tr[None], dtype=hand.dtype), scale=sc, side=side)  # fmt: skip
+        return out.vertices[0].to(dtype)
+
+    def distances(dp: torch.Tensor, dthetas: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        out = {}
+        for s in sides:
+            local = (vertices(s, dthetas[s]) - p_o - dp) @ r_o  # world -> object frame
+            out[s] = sdf(local)
+        return out
+
+    def losses(dp: torch.Tensor, dthetas: dict[str, torch.Tensor]) -> torch.Tensor:
+        total = config.w_reg_offset * (dp * dp).sum()
+        for s, sd in distances(dp, dthetas).items():
+            total = total + _pad_distance(sd[tips[s]]) + config.w_pen * torch.relu(-sd).sum()
+            total = total + config.w_reg_pose * (dthetas[s] * dthetas[s]).sum()
+        return total
+
+    def measure(dp: torch.Tensor, dthetas: dict[str, torch.Tensor]) -> tuple[dict, float]:
+        with torch.no_grad():
+            d = distances(dp, dthetas)
+        tip_d = {s: d[s][tips[s]].double().numpy() for s in sides}
+        pen = max(float(torch.relu(-v).max()) for v in d.values())
+        return tip_d, pen
+
+    zero = {s: torch.zeros(24, dtype=dtype) for s in sides}
+    dp = torch.zeros(3, dtype=dtype, requires_grad=True)
+    result = AlignResult(offset=np.zeros(3))
+    result.tips_before, result.penetration_before = measure(dp.detach(), zero)
+
+    def run(params: list[dict], dthetas: dict[str, torch.Tensor]) -> None:
+        opt = torch.optim.Adam(params)
+        for _ in range(config.steps):
+            loss = losses(dp, dthetas)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            with torch.no_grad():
+                n = dp.norm()
+                if n > config.max_offset:
+                    dp.mul_(config.max_offset / n)
+
+    def met(tip_d: dict, pen: float) -> bool:
+        ok = all(contact_ok(v, config.contact_distance) for v in tip_d.values())
+        return ok and pen <= config.deep_penetration
+
+    run([{"params": [dp], "lr": config.lr}], zero)
+    tip_d, pen = measure(dp.detach(), zero)
+    dthetas = zero
+    if not met(tip_d, pen):
+        dthetas = {s: torch.zeros(24, dtype=dtype, requires_grad=True) for s in sides}
+        run([{"params": [dp], "lr": config.lr},
+             {"params": list(dthetas.values()), "lr": config.lr_pose}], dthetas)  # fmt: skip
+        tip_d, pen = measure(dp.detach(), dthetas)
+    result.offset = dp.detach().double().numpy()
+    result.pose_correction = {s: (dthetas[s].detach() @ comps[s]).double().numpy() for s in sides}
+    result.tips_after, result.penetration_after = tip_d, pen
+    result.hypotheses_met = met(tip_d, pen)
+    return result

@@ -1,0 +1,153 @@
+"""``hoisynth bench reconstruct``: reconstruct perturbed synthetic sequences, compare with truth.
+
+Tracks are made from ground-truth keypoints plus seeded Gaussian noise (``noise_mm`` standard
+deviation per axis, independent per keypoint and frame); only the object's initial pose is
+given. Figures per noise level: MPJPE (world and root-relative), grasp and release frame error
+(fraction within +-2 frames), object position error while held, penetration and contact after
+alignment (:func:`hoisynth.data.stats.sequence_quality`), acceptance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hoisynth.data.sequence import HOISequence
+from hoisynth.geometry.mesh import ObjectMesh
+from hoisynth.reconstruct.pipeline import ReconstructConfig, reconstruct
+from hoisynth.reconstruct.tracks import HandKeypoints, TrackSequence
+
+__all__ = ["BenchRow", "format_table", "run_reconstruct_benchmark", "tracks_from_sequence"]
+
+
+def tracks_from_sequence(seq: HOISequence, hand, noise_m: float, seed: int) -> TrackSequence:  # noqa: ANN001
+    """Tracks of ``seq``'s present hands: its keypoints plus N(0, noise_m^2) per axis."""
+    rng = np.random.default_rng(seed)
+    outs = seq.hand_outputs(hand, keypoints_only=True)
+    hands = {}
+    for side in ("right", "left"):
+        if side in outs:
+            j = outs[side].joints.detach().double().numpy()
+            hands[side] = HandKeypoints(j + rng.normal(0.0, noise_m, j.shape), np.ones(j.shape[:2]))
+    return TrackSequence(
+        fps=seq.fps, hands=hands,
+        object_initial_transl=np.asarray(seq.object_transl[0], np.float64),
+        object_initial_orient=np.asarray(seq.object_orient[0], np.float64),
+        object_name=seq.object_name, text=(seq.texts.get("simple") or [""])[0],
+        action=str(seq.labels.get("action", "")), name=f"seq_seed{seed}",
+    )  # fmt: skip
+
+
+@dataclass
+class BenchRow:
+    """Figures at one noise level (lengths in mm, frames, fractions)."""
+
+    noise_mm: float
+    sequences: int
+    accepted: int
+    mpjpe: float
+    mpjpe_root: float
+    grasp_within2: float
+    release_within2: float
+    grasp_err: float
+    release_err: float
+    object_err_held_cm: float
+    penetration_mm: float
+    contact_held: float
+    gt_penetration_mm: float
+    seconds_per_seq: float
+
+
+def run_reconstruct_benchmark(
+    sequences: list[HOISequence], noise_mm: list[float], seed: int = 0,
+    config: ReconstructConfig = ReconstructConfig(),
+) -> list[BenchRow]:  # fmt: skip
+    """Reconstruct every sequence at every noise level."""
+    import time
+
+    from hoisynth import hands
+    from hoisynth.data.stats import sequence_quality
+    from hoisynth.geometry.sdf_grid import SDFGrid
+
+    hand = hands.create("openhand", flat_hand_mean=True)
+    rows = []
+    prepared = []
+    for seq in sequences:
+        mesh = ObjectMesh(np.asarray(seq.object_vertices, np.float64), seq.object_faces)
+        sdf = SDFGrid.from_mesh(mesh, resolution=config.sdf_resolution)
+        gt_q = sequence_quality(seq, hand, stride=2, sdf=sdf)
+        prepared.append((seq, mesh, sdf, gt_q))
+    for k, noise in enumerate(noise_mm):
+        e_w, e_r, g_err, r_err, o_err, pen, cont, gpen = ([] for _ in range(8))
+        accepted, t0 = 0, time.perf_counter()
+        for i, (seq, mesh, sdf, gt_q) in enumerate(prepared):
+            tracks = tracks_from_sequence(seq, hand, noise / 1000.0, seed + 1000 * k + i)
+            rec = reconstruct(tracks, mesh, hand, config, sdf=sdf.double())
+            accepted += int(rec.accepted)
+            gt = seq.hand_outputs(hand, keypoints_only=True)
+            for s, f in rec.fits.items():
+                j = gt[s].joints.detach().double().numpy()
+                e_w.append(np.linalg.norm(f.joints - j, axis=-1).mean())
+                e_r.append(np.linalg.norm((f.joints - f.joints[:, :1]) - (j - j[:, :1]),
+                                          axis=-1).mean())  # fmt: skip
+            gt_holds = seq.labels.get("hold_frames", {})
+            found = {s: (g, r) for s, g, r in rec.holds}
+            for s, (a, b) in gt_holds.items():
+                if s not in found:
+                    g_err.append(np.inf)
+                    r_err.append(np.inf)
+                    continue
+                g, r = found[s]
+                g_err.append(abs(g - a))
+                r_err.append(abs((seq.num_frames - 1 if r is None else r) - b))
+            if rec.sequence is not None:
+                held = sorted({t for a, b in gt_holds.values() for t in range(a, b + 1)})
+                if held:
+                    d = (
+                        np.asarray(rec.sequence.object_transl)[held]
+                        - np.asarray(seq.object_transl)[held]
+                    )
+                    o_err.append(np.linalg.norm(d, axis=1).mean())
+                q = sequence_quality(rec.sequence, hand, stride=2, sdf=sdf)
+                pen.append(q.mean_penetration)
+                if q.hold_frames:
+                    cont.append(q.hold_contact_ratio)
+                gpen.append(gt_q.mean_penetration)
+        g_arr, r_arr = np.asarray(g_err, float), np.asarray(r_err, float)
+        rows.append(BenchRow(
+            noise_mm=noise, sequences=len(prepared), accepted=accepted,
+            mpjpe=float(np.mean(e_w)) * 1000, mpjpe_root=float(np.mean(e_r)) * 1000,
+            grasp_within2=float((g_arr <= 2).mean()), release_within2=float((r_arr <= 2).mean()),
+            grasp_err=float(np.median(g_arr)), release_err=float(np.median(r_arr)),
+            object_err_held_cm=float(np.mean(o_err)) * 100 if o_err else float("nan"),
+            penetration_mm=float(np.mean(pen)) * 1000 if pen else float("nan"),
+            contact_held=float(np.mean(cont)) if cont else float("nan"),
+            gt_penetration_mm=float(np.mean(gpen)) * 1000 if gpen else float("nan"),
+            seconds_per_seq=(time.perf_counter() - t0) / max(1, len(prepared)),
+        ))  # fmt: skip
+    return rows
+
+
+def format_table(rows: list[BenchRow]) -> str:
+    """A markdown table of the rows."""
+    head = ("| noise (mm) | accepted | MPJPE world (mm) | MPJPE root-rel. (mm) | grasp +-2 | "
+            "release +-2 | grasp / release median err (frames) | object err held (cm) | "
+            "penetration (mm; GT) | contact while held | s/seq |")  # fmt: skip
+    lines = [head, "|" + " --- |" * 11]
+    for r in rows:
+        lines.append(
+            f"| {r.noise_mm:g} | {r.accepted}/{r.sequences} | {r.mpjpe:.1f} | {r.mpjpe_root:.1f} | "
+            f"{r.grasp_within2:.0%} | {r.release_within2:.0%} | {r.grasp_err:g} / {r.release_err:g} "
+            f"| {r.object_err_held_cm:.2f} | {r.penetration_mm:.2f} ({r.gt_penetration_mm:.2f}) | "
+            f"{r.contact_held:.0%} | {r.seconds_per_seq:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def load_sequences(folder: str | Path, limit: int) -> list[HOISequence]:
+    """Up to ``limit`` sequences of a dataset folder's test split (else any .npz below it)."""
+    root = Path(folder)
+    files = sorted((root / "test").glob("*.npz")) or sorted(root.rglob("*.npz"))
+    return [HOISequence.load(p) for p in files[:limit]]

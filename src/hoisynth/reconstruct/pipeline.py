@@ -1,0 +1,299 @@
+"""From tracks to a ``HOISequence``: fit, detect transitions, align, carry, filter.
+
+:func:`reconstruct` runs the steps of :mod:`hoisynth.reconstruct` on one
+:class:`~hoisynth.reconstruct.tracks.TrackSequence` and returns a :class:`Reconstruction`: the
+sequence when every filter passes, else the reason it was rejected (one line).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from hoisynth.data.sequence import HandTrack, HOISequence
+from hoisynth.geometry.mesh import ObjectMesh
+from hoisynth.geometry.sdf_grid import SDFGrid
+from hoisynth.hands.base import HandModel
+from hoisynth.reconstruct.align import AlignConfig, AlignResult, align_grasp
+from hoisynth.reconstruct.carry import Hold, carry_object
+from hoisynth.reconstruct.fit import FitConfig, HandFit, fit_hand
+from hoisynth.reconstruct.tracks import TrackSequence
+from hoisynth.reconstruct.transitions import TransitionConfig, detect_grasp, detect_release
+
+__all__ = ["FilterConfig", "Reconstruction", "ReconstructConfig", "reconstruct"]
+
+TIP_KEYPOINTS = (4, 8, 12, 16, 20)
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """When a reconstruction is rejected (metres, seconds).
+
+    Attributes:
+        min_keypoints: a frame is observed with at least this many confident keypoints.
+        max_missing_fraction: more unobserved frames than this rejects the sequence.
+        max_fit_error: median keypoint error of the fit above this rejects it.
+        max_penetration: deepest hand-vertex penetration while holding (95th percentile over
+            the held frames) above this rejects it.
+        max_jerk: 95th percentile wrist jerk (m/s^3) above this rejects it.
+        require_contact: reject when the contact hypotheses fail after alignment.
+    """
+
+    min_keypoints: int = 15
+    max_missing_fraction: float = 0.2
+    max_fit_error: float = 0.03
+    max_penetration: float = 0.01
+    max_jerk: float = 1000.0
+    require_contact: bool = True
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    """All settings of :func:`reconstruct`."""
+
+    fit: FitConfig = FitConfig()
+    transitions: TransitionConfig = TransitionConfig()
+    align: AlignConfig = AlignConfig()
+    filters: FilterConfig = FilterConfig()
+    align_enabled: bool = True
+    sdf_resolution: int = 48
+    pose_ramp_s: float = 0.5
+
+
+@dataclass
+class Reconstruction:
+    """The outcome for one recording.
+
+    Attributes:
+        name: the recording's name.
+        sequence: the reconstructed sequence (also set for rejected ones, for inspection).
+        accepted: whether every filter passed.
+        reason: why it was rejected ("" when accepted).
+        fits: side -> :class:`HandFit`.
+        holds: the (side, grasp, release) intervals found.
+        alignment: the alignment at the first grasp, or None.
+        info: figures behind the filters (JSON-serialisable).
+    """
+
+    name: str
+    sequence: HOISequence | None
+    accepted: bool
+    reason: str
+    fits: dict[str, HandFit] = field(default_factory=dict)
+    holds: list[Hold] = field(default_factory=list)
+    alignment: AlignResult | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _object_local(points: np.ndarray, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """(T, N, 3) world points -> object frame for (T, 3, 3) rotations and (T, 3) positions."""
+    return np.einsum("tji,tnj->tni", rot, points - pos[:, None])
+
+
+def _sdf(sdf: SDFGrid, points: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return sdf(torch.as_tensor(points, dtype=sdf.values.dtype)).double().numpy()
+
+
+def _tip_distances(
+    sdf: SDFGrid, joints: np.ndarray, rot: np.ndarray, pos: np.ndarray
+) -> np.ndarray:
+    return _sdf(sdf, _object_local(joints[:, list(TIP_KEYPOINTS)], rot, pos))
+
+
+def _held_trajectory(rot0: np.ndarray, pos0: np.ndarray, wr: np.ndarray, wp: np.ndarray, g: int):
+    """Object poses if the hand (wr, wp) held it fixed from frame g (pose rot0/pos0 at g)."""
+    rel_r = wr[g].T @ rot0
+    rel_p = wr[g].T @ (pos0 - wp[g])
+    return wr @ rel_r, wp + np.einsum("tij,j->ti", wr, rel_p)
+
+
+def _ramp(T: int, start: int, end: int, width: int) -> np.ndarray:
+    """(T,) weight 1 on [start, end], linear to 0 over ``width`` frames on each side."""
+    t = np.arange(T, dtype=np.float64)
+    up = np.clip((t - (start - width)) / max(1, width), 0, 1)
+    down = np.clip(((end + width) - t) / max(1, width), 0, 1)
+    return np.minimum(up, down)
+
+
+def reconstruct(
+    tracks: TrackSequence,
+    mesh: ObjectMesh,
+    hand: HandModel,
+    config: ReconstructConfig = ReconstructConfig(),
+    sdf: SDFGrid | None = None,
+) -> Reconstruction:
+    """Reconstruct one recording (see the package docstring for the steps).
+
+    Args:
+        tracks: the recording.
+        mesh: the object mesh (object frame).
+        hand: hand model built with ``flat_hand_mean=True`` (``hoisynth.hands.create``).
+        sdf: the object's SDF grid (built from ``mesh`` when None).
+    """
+    T, fps, flt = tracks.num_frames, tracks.fps, config.filters
+    info: dict[str, Any] = {}
+
+    def reject(reason: str, **kw: Any) -> Reconstruction:
+        return Reconstruction(tracks.name, kw.pop("sequence", None), False, reason, info=info, **kw)
+
+    for side, h in tracks.hands.items():
+        observed = (h.confidence >= config.fit.min_confidence).sum(1) >= flt.min_keypoints
+        missing = 1.0 - observed.mean()
+        info[f"missing_{side}"] = round(float(missing), 4)
+        if missing > flt.max_missing_fraction:
+            return reject(f"{side} hand: {missing:.0%} of frames have fewer than "
+                          f"{flt.min_keypoints} confident keypoints (max "
+                          f"{flt.max_missing_fraction:.0%})")  # fmt: skip
+    fits = {s: fit_hand(hand, s, h, config.fit) for s, h in tracks.hands.items()}
+    for s, f in fits.items():
+        err = float(np.nanmedian(f.error))
+        info[f"fit_error_{s}"] = round(err, 5)
+        if err > flt.max_fit_error:
+            return reject(f"{s} hand: median fit error {err * 1000:.0f} mm > "
+                          f"{flt.max_fit_error * 1000:.0f} mm", fits=fits)  # fmt: skip
+    if sdf is None:
+        sdf = SDFGrid.from_mesh(mesh, resolution=config.sdf_resolution, dtype=torch.float64)
+    wr = {s: f.wrist_rotations for s, f in fits.items()}
+    wp = {s: f.joints[:, 0] for s, f in fits.items()}
+    rot0 = Rotation.from_rotvec(tracks.object_initial_orient).as_matrix()
+    pos0 = np.asarray(tracks.object_initial_transl, np.float64)
+    given = tracks.has_object_poses
+    if given:
+        obj_r = Rotation.from_rotvec(tracks.object_orient).as_matrix()
+        obj_p = np.asarray(tracks.object_transl, np.float64).copy()
+    else:
+        obj_r, obj_p = np.tile(rot0, (T, 1, 1)), np.tile(pos0, (T, 1))
+    tc = config.transitions
+
+    # 1. first grasp of any hand on the static (or given) object
+    grasps = {
+        s: detect_grasp(wp[s], wr[s], _tip_distances(sdf, f.joints, obj_r, obj_p), fps, tc)
+        for s, f in fits.items()
+    }
+    found = {s: g for s, g in grasps.items() if g is not None}
+    if not found:
+        return reject("no grasp found (no wrist-speed minimum with the thumb and two more "
+                      "fingertips near the object)", fits=fits)  # fmt: skip
+    g0 = min(found.values())
+    first = [s for s, g in found.items() if g - g0 <= tc.window_s * fps / 2]
+    for s in first:
+        found[s] = g0 if len(first) > 1 else found[s]
+    alignment = None
+    if config.align_enabled:
+        poses = {s: (fits[s].global_orient[g0], fits[s].hand_pose[g0], fits[s].transl[g0],
+                     fits[s].scale) for s in first}  # fmt: skip
+        alignment = align_grasp(hand, sdf, obj_r[g0], obj_p[g0], poses, config.align)
+        obj_p = obj_p + alignment.offset
+        pos0 = pos0 + alignment.offset
+    # 2. releases of the first graspers; then later grasps (handover) on the carried object
+    holds: list[Hold] = []
+    for s in first:
+        held_r, held_p = _held_trajectory(obj_r[g0], obj_p[g0], wr[s], wp[s], g0)
+        if given:
+            held_r, held_p = obj_r, obj_p
+        rel = detect_release(
+            wp[s], _tip_distances(sdf, fits[s].joints, held_r, held_p), g0, fps, tc
+        )
+        holds.append((s, g0, rel))
+    if not given:
+        obj_r, obj_p = carry_object(rot0, pos0, T, holds, wr, wp)
+    for s in fits:
+        if s in first:
+            continue
+        g = detect_grasp(wp[s], wr[s], _tip_distances(sdf, fits[s].joints, obj_r, obj_p), fps,
+                         tc, start=g0 + 1)  # fmt: skip
+        if g is None:
+            continue
+        held_r, held_p = (obj_r, obj_p) if given else _held_trajectory(
+            obj_r[g], obj_p[g], wr[s], wp[s], g)  # fmt: skip
+        holds.append((s, g, detect_release(wp[s], _tip_distances(sdf, fits[s].joints, held_r,
+                                                                  held_p), g, fps, tc)))  # fmt: skip
+        if not given:
+            obj_r, obj_p = carry_object(rot0, pos0, T, holds, wr, wp)
+    # 3. the aligned hand poses, the sequence
+    hands: dict[str, HandTrack] = {}
+    ramp = max(1, int(round(config.pose_ramp_s * fps)))
+    for s, f in fits.items():
+        pose = f.hand_pose.copy()
+        if alignment is not None and s in alignment.pose_correction:
+            hold = next(h for h in holds if h[0] == s)
+            w = _ramp(T, hold[1], T - 1 if hold[2] is None else hold[2], ramp)
+            pose = pose + w[:, None] * alignment.pose_correction[s][None]
+            if hand.has_joint_limits(s):
+                pose = (
+                    hand.clamp_to_limits(torch.as_tensor(pose, dtype=hand.dtype), s)
+                    .double()
+                    .numpy()
+                )
+        hands[s] = HandTrack(global_orient=f.global_orient, hand_pose=pose, transl=f.transl,
+                             scale=f.scale)  # fmt: skip
+    for s in ("right", "left"):
+        hands.setdefault(s, HandTrack.absent(T))
+    graspers = sorted({h[0] for h in holds if h[1] == g0})
+    labels = {
+        "action": tracks.action or "unknown",
+        "active_hands": graspers[0] if len(graspers) == 1 else "both",
+        "hands_used": "both" if len({h[0] for h in holds}) > 1 else graspers[0],
+        "grasp_frame": int(g0),
+        "hold_frames": {s: [int(g), int(T - 1 if r is None else r)] for s, g, r in holds},
+    }
+    seq = HOISequence(
+        fps=fps, object_name=tracks.object_name,
+        object_vertices=np.asarray(mesh.vertices, np.float32),
+        object_faces=np.asarray(mesh.faces, np.int64),
+        object_transl=obj_p.astype(np.float32),
+        object_orient=Rotation.from_matrix(obj_r).as_rotvec().astype(np.float32),
+        hands=hands, hand_model=hand.name,
+        texts={"simple": [tracks.text] if tracks.text else [], "detailed": [], "grasp": []},
+        labels=labels,
+        metadata={"source": "hoisynth.reconstruct", "tracks": tracks.name,
+                  "object_poses_given": bool(given)},
+    )  # fmt: skip
+    # 4. filters on the result
+    out = Reconstruction(tracks.name, seq, True, "", fits, holds, alignment, info)
+    if alignment is not None:
+        info["contact_met"] = bool(alignment.hypotheses_met)
+        info["align_offset_mm"] = round(float(np.linalg.norm(alignment.offset)) * 1000, 2)
+        if flt.require_contact and not alignment.hypotheses_met:
+            return _rejected(out, "contact hypotheses not met at the grasp (thumb and two more "
+                             "fingertips on the surface, no deep penetration)")  # fmt: skip
+    depth = _hold_penetration(seq, hand, sdf, holds)
+    info["max_penetration_mm"] = round(depth * 1000, 2)
+    if depth > flt.max_penetration:
+        return _rejected(out, f"penetration {depth * 1000:.1f} mm while holding > "
+                         f"{flt.max_penetration * 1000:.0f} mm")  # fmt: skip
+    for s, f in fits.items():
+        jerk = np.diff(f.joints[:, 0], n=3, axis=0) * fps**3
+        j95 = float(np.percentile(np.linalg.norm(jerk, axis=1), 95)) if T > 3 else 0.0
+        info[f"jerk95_{s}"] = round(j95, 2)
+        if j95 > flt.max_jerk:
+            return _rejected(out, f"{s} wrist jerk {j95:.0f} m/s^3 (95th percentile) > "
+                             f"{flt.max_jerk:.0f}")  # fmt: skip
+    return out
+
+
+def _rejected(out: Reconstruction, reason: str) -> Reconstruction:
+    out.accepted, out.reason = False, reason
+    return out
+
+
+def _hold_penetration(seq: HOISequence, hand: HandModel, sdf: SDFGrid, holds: list[Hold]) -> float:
+    """95th percentile over the held frames (every second one) of the deepest hand-vertex
+    penetration (m): one badly tracked frame does not reject a sequence."""
+    frames = sorted({t for s, g, r in holds for t in range(g, (seq.num_frames - 1 if r is None
+                                                               else r) + 1, 2)})  # fmt: skip
+    if not frames:
+        return 0.0
+    idx = np.asarray(frames)
+    outs = seq.hand_outputs(hand, frames=idx, check_model=False)
+    rot, pos = seq.object_rotations()[idx], np.asarray(seq.object_transl, np.float64)[idx]
+    depth = np.zeros(len(idx))
+    for o in outs.values():
+        sd = _sdf(sdf, _object_local(o.vertices.detach().double().numpy(), rot, pos))
+        depth = np.maximum(depth, np.maximum(-sd, 0).max(1))
+    return float(np.percentile(depth, 95))

@@ -1,0 +1,247 @@
+"""Reconstruction from tracks: fit, transitions, carry, alignment, loader, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial.transform import Rotation
+from typer.testing import CliRunner
+
+from hoisynth import hands
+from hoisynth.cli import app
+from hoisynth.geometry.mesh import ObjectMesh
+from hoisynth.geometry.sdf_grid import SDFGrid
+from hoisynth.hands.openhand import openhand_pose
+from hoisynth.reconstruct.align import align_grasp
+from hoisynth.reconstruct.carry import carry_object
+from hoisynth.reconstruct.fit import FitConfig, fit_hand
+from hoisynth.reconstruct.layouts import LAYOUTS, get_layout, to_hoisynth
+from hoisynth.reconstruct.tracks import HandKeypoints, TrackFormatError, load_tracks
+from hoisynth.reconstruct.transitions import detect_grasp, detect_release
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return hands.create("openhand", flat_hand_mean=True)
+
+
+def _pose(hand, go, hp, tr, side="right"):  # noqa: ANN001, ANN202
+    t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+    with torch.no_grad():
+        return hand(t(go), t(hp), t(tr), side=side, keypoints_only=True).joints.double().numpy()
+
+
+def test_fit_recovers_known_pose_from_clean_keypoints(hand) -> None:
+    rng = np.random.default_rng(0)
+    T = 4
+    go = Rotation.random(T, random_state=1).as_rotvec()
+    hp = np.stack([openhand_pose(n) for n in ("fist", "flat", "fist", "flat")])[:T]
+    hp = hp * rng.uniform(0.3, 0.7, (T, 1))
+    tr = rng.normal(0, 0.2, (T, 3))
+    kp = _pose(hand, go, hp, tr)
+    fit = fit_hand(hand, "right", HandKeypoints(kp, np.ones(kp.shape[:2])),
+                   FitConfig(steps=200, w_acceleration=0.0, w_velocity=0.0))  # fmt: skip
+    mpjpe = np.linalg.norm(fit.joints - kp, axis=-1).mean()
+    assert mpjpe < 0.002, mpjpe
+    # same inputs, same fit
+    quick = [fit_hand(hand, "right", HandKeypoints(kp, np.ones(kp.shape[:2])), FitConfig(steps=5))
+             for _ in range(2)]  # fmt: skip
+    np.testing.assert_array_equal(quick[0].joints, quick[1].joints)
+
+
+def _approach(T: int = 60, stop: int = 30, fps: float = 20.0):  # noqa: ANN202
+    """Wrist: min-jerk approach ending at ``stop``, turning 40 deg in its last 0.5 s, a lift."""
+    t = np.arange(T)
+    u = np.clip(t / stop, 0, 1)
+    s = 10 * u**3 - 15 * u**4 + 6 * u**5
+    lift = np.clip((t - stop) / (T - stop), 0, 1)
+    pos = np.stack(
+        [0.3 * (1 - s), np.zeros(T), 0.1 + 0.2 * (10 * lift**3 - 15 * lift**4 + 6 * lift**5)], 1
+    )
+    turn = np.clip((t - (stop - 10)) / 10, 0, 1)
+    rot = Rotation.from_rotvec(np.outer(np.radians(40) * turn, [0, 0, 1])).as_matrix()
+    return pos, rot, fps
+
+
+def test_grasp_detected_at_the_known_transition() -> None:
+    pos, rot, fps = _approach()
+    tips = np.where((np.arange(60) >= 24)[:, None], 0.004, 0.15) * np.ones((60, 5))
+    g = detect_grasp(pos, rot, tips, fps)
+    assert g is not None and abs(g - 30) <= 1
+    from hoisynth.reconstruct.transitions import TransitionConfig
+
+    strict = TransitionConfig(require_orientation=True)
+    assert detect_grasp(pos, rot, tips, fps, strict) is not None
+    assert detect_grasp(pos, np.tile(np.eye(3), (60, 1, 1)), tips, fps, strict) is None
+
+
+def test_proximity_gate_rejects_a_sequence_without_grasp() -> None:
+    pos, rot, fps = _approach()
+    far = np.full((60, 5), 0.08)  # the hand pauses, but never near the object
+    assert detect_grasp(pos, rot, far, fps) is None
+    thumb_off = np.full((60, 5), 0.004)
+    thumb_off[:, 0] = 0.1  # fingers near, thumb away: no grasp either
+    assert detect_grasp(pos, rot, thumb_off, fps) is None
+
+
+def test_release_when_the_hand_opens() -> None:
+    T, fps = 80, 20.0
+    pos = np.zeros((T, 3))
+    pos[50:, 0] = np.linspace(0, 0.3, T - 50) ** 1.5  # leaves after frame 50
+    tips = np.full((T, 5), 0.003)
+    tips[50:] = np.linspace(0.003, 0.1, T - 50)[:, None]
+    r = detect_release(pos, tips, grasp=10, fps=fps)
+    assert r is not None and abs(r - 50) <= 3
+    assert detect_release(pos, np.full((T, 5), 0.003), grasp=10, fps=fps) is None
+
+
+def test_object_static_then_carried_rigidly() -> None:
+    T = 30
+    wr = Rotation.from_rotvec(np.outer(np.linspace(0, 1, T), [0, 1, 0])).as_matrix()
+    wp = np.stack([np.linspace(0, 0.3, T), np.zeros(T), np.linspace(0.1, 0.4, T)], 1)
+    r0, p0 = np.eye(3), np.array([0.05, 0.0, 0.0])
+    rot, pos = carry_object(r0, p0, T, [("right", 10, 20)], {"right": wr}, {"right": wp})
+    np.testing.assert_allclose(pos[:10], np.tile(p0, (10, 1)))
+    np.testing.assert_allclose(rot[:10], np.tile(r0, (10, 1, 1)))
+    rel = [wr[t].T @ (pos[t] - wp[t]) for t in range(10, 21)]
+    np.testing.assert_allclose(rel, np.tile(rel[0], (11, 1)), atol=1e-12)
+    np.testing.assert_allclose(pos[21:], np.tile(pos[20], (T - 21, 1)))
+
+
+def test_alignment_reduces_penetration(hand) -> None:
+    box = trimesh.creation.box(extents=(0.12, 0.12, 0.06))
+    mesh = ObjectMesh(np.asarray(box.vertices), np.asarray(box.faces))
+    sdf = SDFGrid.from_mesh(mesh, resolution=32, dtype=torch.float64)
+    hp = np.asarray(openhand_pose("flat"))
+    with torch.no_grad():
+        verts = hand(torch.zeros(1, 3), torch.as_tensor(hp[None], dtype=torch.float32),
+                     side="right").vertices[0].double().numpy()  # fmt: skip
+    # put the box's top 6 mm above the hand's lowest point: the hand sinks into it
+    centre = verts.mean(0)
+    pos = np.array([centre[0], centre[1], verts[:, 2].min() - 0.03 + 0.006])
+    res = align_grasp(hand, sdf, np.eye(3), pos, {"right": (np.zeros(3), hp, np.zeros(3), 1.0)})
+    assert res.penetration_before > 0.004
+    assert res.penetration_after < 0.5 * res.penetration_before
+
+
+def test_layouts_map_to_hoisynth_order() -> None:
+    kp = np.arange(21)[None, :, None] * np.ones((2, 21, 3))
+    np.testing.assert_array_equal(to_hoisynth(kp, get_layout("mediapipe")), kp)
+    mano = to_hoisynth(np.arange(21)[None], LAYOUTS["mano"])[0]
+    assert mano[1] == 13 and mano[4] == 16 and mano[5] == 1 and mano[13] == 10 and mano[17] == 7
+    ark = to_hoisynth(np.arange(25)[None], LAYOUTS["arkit"])[0]
+    assert list(ark[:9]) == [0, 1, 2, 3, 4, 6, 7, 8, 9] and ark[-1] == 24
+    with pytest.raises(Exception, match="unknown keypoint layout"):
+        get_layout("openpose")
+
+
+def _track_arrays(T: int = 6) -> dict:
+    return {
+        "fps": np.float64(20.0),
+        "keypoints_right": np.zeros((T, 21, 3)),
+        "object_initial_transl": np.zeros(3),
+        "object_initial_orient": np.zeros(3),
+    }
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda d: d.pop("fps"), "fps is missing"),
+        (lambda d: d.update(keypoints_right=np.zeros((6, 20, 3))), "expected \\(T, 21, 3\\)"),
+        (
+            lambda d: (
+                d["keypoints_right"].__setitem__((2, 3, 0), np.nan),
+                d.update(confidence_right=np.ones((6, 21))),
+            ),
+            "frame 2, keypoint 3",
+        ),
+        (lambda d: d.pop("object_initial_orient"), "object_initial_orient is missing"),
+        (lambda d: d.pop("keypoints_right"), "both missing"),
+        (lambda d: d.update(confidence_right=np.full((6, 21), 2.0)), "in \\[0, 1\\]"),
+        (lambda d: d.update(layout=np.array("openpose")), "unknown keypoint layout"),
+    ],
+)
+def test_loader_errors_are_one_line(tmp_path, change, message) -> None:  # noqa: ANN001
+    data = _track_arrays()
+    change(data)
+    path = tmp_path / "t.npz"
+    np.savez(path, **data)
+    with pytest.raises(Exception, match=message) as info:
+        load_tracks(path)
+    assert "\n" not in str(info.value)
+
+
+def test_loader_accepts_nan_where_confidence_is_zero(tmp_path) -> None:  # noqa: ANN001
+    data = _track_arrays()
+    data["keypoints_right"][1, 5] = np.nan
+    conf = np.ones((6, 21))
+    conf[1, 5] = 0.0
+    np.savez(tmp_path / "t.npz", confidence_right=conf, **data)
+    tracks = load_tracks(tmp_path / "t.npz")
+    assert tracks.hands["right"].confidence[1, 5] == 0 and not tracks.has_object_poses
+    with pytest.raises(TrackFormatError, match="no such file"):
+        load_tracks(tmp_path / "missing.npz")
+
+
+def _grasp_tracks(hand) -> dict:  # noqa: ANN001
+    """A right hand that comes down onto a box, holds it while lifting, lets go and leaves."""
+    T = 60
+    fist = np.asarray(openhand_pose("flat"))
+    t = np.arange(T)
+    z = np.interp(t, [0, 20, 25, 40, 45, 59], [0.15, 0.0, 0.0, 0.0, 0.0, 0.15])
+    x = np.interp(t, [0, 20, 45, 59], [0.2, 0.0, 0.0, 0.2])
+    go = np.zeros((T, 3))
+    tr = np.stack([x, np.zeros(T), z], 1)
+    kp = _pose(hand, go, np.tile(fist, (T, 1)), tr)
+    with torch.no_grad():
+        verts = hand(torch.zeros(1, 3), torch.as_tensor(fist[None], dtype=torch.float32),
+                     side="right").vertices[0].double().numpy()  # fmt: skip
+    box = trimesh.creation.box(extents=(0.12, 0.12, 0.06))
+    centre = verts.mean(0)
+    return {
+        "fps": np.float64(20.0),
+        "keypoints_right": kp.astype(np.float32),
+        "object_initial_transl": np.array([centre[0], centre[1], verts[:, 2].min() - 0.031]),
+        "object_initial_orient": np.zeros(3),
+        "object_vertices": np.asarray(box.vertices, np.float32),
+        "object_faces": np.asarray(box.faces, np.int64),
+        "text": np.array("The person touches the box with the right hand."),
+    }
+
+
+def test_cli_reconstruct_end_to_end(tmp_path, hand) -> None:  # noqa: ANN001
+    tracks = tmp_path / "tracks"
+    tracks.mkdir()
+    np.savez(tracks / "rec_a.npz", **_grasp_tracks(hand))
+    out = tmp_path / "out"
+    res = CliRunner().invoke(
+        app, ["data", "reconstruct", "--tracks", str(tracks), "--out", str(out)]
+    )
+    assert res.exit_code == 0, res.output
+    report = json.loads((out / "report.json").read_text())
+    assert [r["name"] for r in report] == ["rec_a"]
+    assert "rec_a:" in res.output
+    index = json.loads((out / "index.json").read_text())
+    assert index["source"] == "reconstruct"
+    entry = report[0]
+    assert entry["accepted"] or entry["reason"]
+    if entry["accepted"]:
+        from hoisynth.data.sequence import HOISequence
+
+        seq = HOISequence.load(out / entry["file"])
+        assert seq.labels["active_hands"] == "right" and "grasp_frame" in seq.labels
+    # a broken track file: one line, exit 2, nothing written
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    np.savez(bad / "x.npz", fps=np.float64(20.0))
+    res = CliRunner().invoke(app, ["data", "reconstruct", "--tracks", str(bad), "--out",
+                                   str(tmp_path / "out2")])  # fmt: skip
+    assert res.exit_code == 2 and "keypoints_right/keypoints_left" in res.output
+    assert not (tmp_path / "out2").exists()
