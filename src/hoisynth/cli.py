@@ -79,6 +79,23 @@ ManoDirOption = Annotated[
         help="Folder with MANO_RIGHT.pkl and MANO_LEFT.pkl (for the mano hand model).",
     ),
 ]
+ProtocolOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--protocol",
+        help="Physical-metric protocol: hoisynth (default), diffh2o or flowhoi (the papers' "
+        "frames, hand aggregation and definitions; docs/benchmark.md); repeat or comma-separate "
+        "for several side by side.",
+    ),
+]
+ShellVoxelsOption = Annotated[
+    bool,
+    typer.Option(
+        "--shell-voxels",
+        help="IV of the diffh2o/flowhoi protocols by DiffH2O's released code's surface-shell "
+        "voxels (to compare with its tables; undercounts deep penetration).",
+    ),
+]
 
 
 def _hand_model(model: str, mano_dir: Path | None):  # noqa: ANN202 - returns a HandModel
@@ -585,13 +602,23 @@ def eval_cmd(
     ] = None,
     hand_model: HandModelOption = None,
     mano_dir: ManoDirOption = None,
+    protocol: ProtocolOption = None,
+    shell_voxels: ShellVoxelsOption = False,
 ) -> None:
     """Physical, motion and text-controllability metrics of a folder of sequences."""
     _check_output_file(out)
     from hoisynth.eval import evaluate_folder
+    from hoisynth.eval.protocols import check_shell_voxels, parse_protocols
+    from hoisynth.eval.report import EvalConfig
 
+    protocols = parse_protocols(protocol)
+    check_shell_voxels(protocols, shell_voxels)
     report = evaluate_folder(
-        generated, reference, hand_model=_check_hand_name(hand_model), mano_dir=mano_dir
+        generated,
+        reference,
+        hand_model=_check_hand_name(hand_model),
+        config=EvalConfig(protocols=protocols, shell_voxels=shell_voxels),
+        mano_dir=mano_dir,
     )
     report.save(out)
     typer.echo(report.to_markdown())
@@ -627,9 +654,15 @@ def benchmark(
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     hand_model: HandModelOption = None,
     mano_dir: ManoDirOption = None,
+    protocol: ProtocolOption = None,
+    shell_voxels: ShellVoxelsOption = False,
 ) -> None:
     """Paper-style table: ground truth and models (AR, FID, KID, DIV, MM, physics, motion)."""
     _check_output_file(out)
+    from hoisynth.eval.protocols import check_shell_voxels, parse_protocols
+
+    protocols = parse_protocols(protocol)
+    check_shell_voxels(protocols, shell_voxels)
     import shlex
     import sys
 
@@ -653,7 +686,11 @@ def benchmark(
         samples_per_item=samples_per_item,
         reference_items=reference_items,
         recognizer=recognizer,
-        eval=EvalConfig(physical=PhysicalConfig(frame_stride=frame_stride)),
+        eval=EvalConfig(
+            physical=PhysicalConfig(frame_stride=frame_stride),
+            protocols=protocols,
+            shell_voxels=shell_voxels,
+        ),
         seed=seed,
         workers=workers,
         hand_model=_check_hand_name(hand_model),
