@@ -63,6 +63,16 @@ def user_errors(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+def _register_sim() -> None:
+    """``retarget``, ``simulate`` and ``bench sim`` live in hoisynth.sim.commands."""
+    from hoisynth.sim.commands import register
+
+    register(app, bench_app, user_errors)
+
+
+_register_sim()
+
+
 HandModelOption = Annotated[
     str | None,
     typer.Option(

@@ -1,0 +1,195 @@
+"""One simulated trial: the hands follow the retargeted motion, the object does what physics says.
+
+Per frame interval (1 / fps), the physics runs in chunks of ``control_every`` steps; before each
+chunk the mocap targets (root poses) and the finger position targets are interpolated between the
+two frames, and the grasp controller updates:
+
+- squeeze: while a finger touches the object, its closing joints' targets get an extra offset that
+  grows at ``squeeze_rate`` (rad/s) up to ``squeeze_max``; without contact it relaxes at the same
+  rate. This is the only feedback; it acts through the finger actuators like any controller would.
+
+Domain randomisation per trial: trial 0 is nominal; trial k > 0 scales the object's sliding
+friction and mass (and inertia) by factors drawn uniformly from ``1 +- randomise`` with
+``numpy.random.default_rng([seed, k])``. Single-threaded MuJoCo with the same inputs is bit-exact,
+so the same seed gives the same numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from hoisynth.sim.ik import quat_of
+from hoisynth.sim.retarget import Retargeting
+from hoisynth.sim.scene import Scene
+
+__all__ = ["ControlConfig", "TrialRecord", "run_trial", "trial_factors"]
+
+
+@dataclass
+class ControlConfig:
+    """Controller and trial settings."""
+
+    control_every: int = 5
+    settle_s: float = 0.3
+    squeeze_rate: float = 2.0
+    squeeze_max: float = 0.3
+    randomise: float = 0.2
+
+
+@dataclass
+class TrialRecord:
+    """Per-frame results of one trial (T frames, H simulated hands).
+
+    Attributes:
+        com: (T, 3) object centre of mass (robot-scale world metres).
+        quat: (T, 4) object orientation.
+        hand_contact: (T, H) hand k touches the object.
+        table_contact: (T,) the object touches the table.
+        fingers_in_contact: (T,) number of fingers (all hands) touching the object.
+        unstable: the simulation diverged (MuJoCo's bad-acceleration warning, after which it
+            resets the state); frames after it repeat the last good one.
+        friction_scale, mass_scale: this trial's randomisation factors.
+    """
+
+    com: np.ndarray
+    quat: np.ndarray
+    hand_contact: np.ndarray
+    table_contact: np.ndarray
+    fingers_in_contact: np.ndarray
+    unstable: bool
+    friction_scale: float
+    mass_scale: float
+
+
+def trial_factors(seed: int, trial: int, spread: float) -> tuple[float, float]:
+    """(friction scale, mass scale) of a trial: (1, 1) for trial 0, else uniform in 1 +- spread."""
+    if trial == 0 or spread == 0:
+        return 1.0, 1.0
+    rng = np.random.default_rng([seed, trial])
+    f, m = rng.uniform(1 - spread, 1 + spread, size=2)
+    return float(f), float(m)
+
+
+def _nlerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
+    if float(q0 @ q1) < 0:
+        q1 = -q1
+    q = (1 - a) * q0 + a * q1
+    return q / np.linalg.norm(q)
+
+
+def run_trial(
+    scene: Scene,
+    traj: Retargeting,
+    object_pos0: np.ndarray,
+    object_rot0: np.ndarray,
+    num_frames: int,
+    seed: int,
+    trial: int,
+    ctl: ControlConfig,
+) -> TrialRecord:
+    """Simulate one trial of ``traj`` (robot-scale world) and record it frame by frame."""
+    m = scene.model
+    fscale, mscale = trial_factors(seed, trial, ctl.randomise)
+    nominal = (m.geom_friction[scene.object_geoms, 0].copy(), m.body_mass[scene.object_body],
+               m.body_inertia[scene.object_body].copy())  # fmt: skip
+    m.geom_friction[scene.object_geoms, 0] = nominal[0] * fscale
+    m.body_mass[scene.object_body] = nominal[1] * mscale
+    m.body_inertia[scene.object_body] = nominal[2] * mscale
+    try:
+        return _run(scene, traj, object_pos0, object_rot0, num_frames, ctl, fscale, mscale)
+    finally:
+        m.geom_friction[scene.object_geoms, 0] = nominal[0]
+        m.body_mass[scene.object_body] = nominal[1]
+        m.body_inertia[scene.object_body] = nominal[2]
+
+
+def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale) -> TrialRecord:  # noqa: ANN001
+    m = scene.model
+    d = mujoco.MjData(m)
+    H = len(scene.hands)
+    tracks = [traj.hands[h.side] for h in scene.hands]
+    qp = scene.object_qpos
+    d.qpos[qp : qp + 3] = object_pos0
+    d.qpos[qp + 3 : qp + 7] = quat_of(object_rot0)
+    for h, tr in zip(scene.hands, tracks, strict=True):
+        d.qpos[h.qpos_root : h.qpos_root + 3] = tr.root_pos[0]
+        d.qpos[h.qpos_root + 3 : h.qpos_root + 7] = tr.root_quat[0]
+        d.qpos[h.qpos_joints] = tr.joints[0]
+        d.mocap_pos[h.mocap] = tr.root_pos[0]
+        d.mocap_quat[h.mocap] = tr.root_quat[0]
+    # finger lookup: geom -> (hand, finger slot)
+    finger_of = np.full(m.ngeom, -1)
+    slots: list[tuple[int, list[int]]] = []
+    for k, h in enumerate(scene.hands):
+        for acts, geoms in h.fingers.values():
+            finger_of[geoms] = len(slots)
+            slots.append((k, acts))
+    squeeze = np.zeros(len(slots))
+
+    def set_targets(t0: int, t1: int, a: float) -> None:
+        for h, tr in zip(scene.hands, tracks, strict=True):
+            d.mocap_pos[h.mocap] = (1 - a) * tr.root_pos[t0] + a * tr.root_pos[t1]
+            d.mocap_quat[h.mocap] = _nlerp(tr.root_quat[t0], tr.root_quat[t1], a)
+            q = (1 - a) * tr.joints[t0] + a * tr.joints[t1]
+            for act, idx, coef in h.actuators:
+                d.ctrl[act] = float(np.dot(q[idx], coef))
+        for s, (_k, acts) in enumerate(slots):
+            if squeeze[s]:
+                d.ctrl[acts] += squeeze[s]
+        lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+        np.clip(d.ctrl, lo, hi, out=d.ctrl)
+
+    def contacts() -> tuple[np.ndarray, bool, np.ndarray]:
+        pairs = d.contact.geom[: d.ncon]
+        kinds = scene.geom_kind[pairs] if d.ncon else np.zeros((0, 2), int)
+        obj = (kinds == 1).any(axis=1)
+        other = np.where(kinds[:, 0] == 1, pairs[:, 1], pairs[:, 0])
+        okind = scene.geom_kind[other]
+        hand = np.zeros(H, bool)
+        for k in range(H):
+            hand[k] = bool((obj & (okind == 3 + k)).any())
+        table = bool((obj & (okind == 2)).any())
+        touching = np.zeros(len(slots), bool)
+        f = finger_of[other[obj]]
+        touching[f[f >= 0]] = True
+        return hand, table, touching
+
+    mujoco.mj_forward(m, d)
+    set_targets(0, 0, 1.0)
+    settle = int(round(ctl.settle_s / m.opt.timestep))
+    mujoco.mj_step(m, d, nstep=max(settle, 1))
+    sub = max(1, int(round(1.0 / (traj.fps * m.opt.timestep))))
+    chunk = max(1, min(ctl.control_every, sub))
+    n_chunks = max(1, sub // chunk)
+    dt_chunk = chunk * m.opt.timestep
+    com = np.zeros((T, 3))
+    quat = np.zeros((T, 4))
+    hand_c = np.zeros((T, H), bool)
+    table_c = np.zeros(T, bool)
+    n_fing = np.zeros(T, int)
+    unstable = False
+    for t in range(T):
+        t1 = min(t + 1, T - 1)
+        touching = np.zeros(len(slots), bool)
+        for c in range(n_chunks if not unstable else 0):
+            set_targets(t, t1, (c + 1) / n_chunks)
+            mujoco.mj_step(m, d, nstep=chunk)
+            hand, table, touching = contacts()
+            step = ctl.squeeze_rate * dt_chunk
+            squeeze[:] = np.where(
+                touching, np.minimum(squeeze + step, ctl.squeeze_max), np.maximum(squeeze - step, 0)
+            )
+            if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number or not np.isfinite(d.qpos).all():
+                unstable = True
+                break
+        if unstable:
+            com[t:], quat[t:] = com[max(t - 1, 0)], quat[max(t - 1, 0)]
+            break
+        hand, table, touching = contacts()
+        com[t] = d.xipos[scene.object_body]
+        quat[t] = d.qpos[qp + 3 : qp + 7]
+        hand_c[t], table_c[t], n_fing[t] = hand, table, int(touching.sum())
+    return TrialRecord(com, quat, hand_c, table_c, n_fing, unstable, fscale, mscale)

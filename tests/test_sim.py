@@ -1,0 +1,134 @@
+"""hoisynth.sim: robot models, retargeting, MuJoCo simulation, SR/HT, negative controls, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from hoisynth.cli import app
+from hoisynth.errors import HoisynthError
+from hoisynth.sim.controls import offset_hands, open_hands
+from hoisynth.sim.ik import FrameIK, IKWeights
+from hoisynth.sim.motion import human_motion, load_sequence
+from hoisynth.sim.retarget import Retargeting
+from hoisynth.sim.robots import ROBOT_NAMES, kinematic_spec, load_robot
+from hoisynth.sim.simulate import SimConfig, simulate
+
+
+def _lift_place(tiny_dataset):
+    """The tiny dataset's one-hand lift_place sequence (a grasp that holds in simulation)."""
+    index = json.loads((tiny_dataset / "index.json").read_text())
+    for r in index["sequences"]:
+        if r["action"] == "lift_place" and r["active_hands"] != "both":
+            return load_sequence(tiny_dataset / r["file"])
+    raise AssertionError("tiny dataset has no one-hand lift_place sequence")
+
+
+@pytest.mark.parametrize("name", ROBOT_NAMES)
+def test_robots_load_with_proper_palm_frames(name):
+    for side in ("right", "left"):
+        robot = load_robot(name, side)
+        assert np.isclose(np.linalg.det(robot.human_to_robot()), 1.0)
+        model = kinematic_spec(robot).compile()
+        assert model.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE  # added root joint
+        assert all(model.site(f"tip_{t.finger}").id >= 0 for t in robot.tips)
+    assert (load_robot(name).xml.parent / "LICENSE").is_file()
+    assert (load_robot(name).xml.parent / "SOURCE.md").is_file()
+
+
+def test_unknown_robot_is_one_line():
+    with pytest.raises(HoisynthError, match="unknown robot 'nao'; pass --robot allegro or shadow"):
+        load_robot("nao")
+
+
+@pytest.mark.parametrize(("name", "side"), [("allegro", "right"), ("shadow", "left")])
+def test_ik_recovers_poses_made_by_the_robot(name, side):
+    """Fingertip pads and palm frame from the robot's own kinematics: recovered within 2 mm."""
+    robot = load_robot(name, side)
+    ik = FrameIK(robot, None, IKWeights(iters_first=200))
+    base = np.random.default_rng(0).uniform(0.2, 0.6, len(ik.qadr))
+    errors = []
+    q_prev = None
+    q = None
+    for k in range(4):  # a smooth motion: ~0.015 rad per frame
+        truth = np.zeros(ik.model.nq)
+        truth[:3] = [0.1, -0.2, 0.3]
+        truth[3:7] = [np.cos(0.3 + 0.01 * k), 0.0, np.sin(0.3 + 0.01 * k), 0.0]
+        truth[ik.qadr] = ik.lo + (base + 0.01 * k) * (ik.hi - ik.lo)
+        for a, b in ik.pairs:  # tendon-coupled joints move together
+            truth[ik.qadr[a]] = truth[ik.qadr[b]]
+        ik.clearances(truth)  # forward kinematics
+        tips = ik.data.site_xpos[ik.tip_sites].copy()
+        palm_rot = ik.data.xmat[ik.palm_body].reshape(3, 3).copy()
+        palm_pos = ik.data.site_xpos[ik.palm_site].copy()
+        if q is None:
+            q = ik.initial_qpos(palm_pos, palm_rot)
+        q = ik.solve(q, tips, palm_rot, palm_pos, q_prev, 200 if k == 0 else ik.w.iters)
+        q_prev = q
+        ik.clearances(q)
+        errors.append(np.linalg.norm(ik.data.site_xpos[ik.tip_sites] - tips, axis=1).max())
+    assert max(errors) < 0.002, errors
+
+
+def test_ground_truth_holds_and_is_deterministic(tiny_dataset, tmp_path):
+    seq = _lift_place(tiny_dataset)
+    motion = human_motion(seq)
+    config = SimConfig(trials=2, seed=5)
+    first = simulate(motion, "allegro", config)
+    second = simulate(motion, "allegro", config)
+    assert first.sides == [seq.labels["active_hands"]]
+    assert first.metrics.sr == 1.0 and first.metrics.sr_lift == 1.0
+    assert first.metrics.ht_success_s > 1.0 and first.metrics.ht_share > 0.8
+    assert first.trials[1].mass_scale != 1.0  # trial 1 is randomised, trial 0 nominal
+    assert first.trials[0].mass_scale == 1.0
+    assert first.retarget["target_error_mm_mean"] < 5.0
+    assert first.as_dict()["trials"] == second.as_dict()["trials"]
+    for a, b in zip(first.records, second.records, strict=True):
+        np.testing.assert_array_equal(a.com, b.com)
+
+
+def test_negative_controls_fail(tiny_dataset):
+    seq = _lift_place(tiny_dataset)
+    sides = human_motion(seq).sides
+    config = SimConfig(trials=1)
+    away = simulate(
+        human_motion(offset_hands(seq, (0.0, 0.0, 0.10)), sides=sides), "allegro", config
+    )
+    opened = simulate(human_motion(open_hands(seq), sides=sides), "allegro", config)
+    for result in (away, opened):
+        assert result.sides == sides  # the hands were simulated, not dropped
+        assert result.metrics.sr == 0.0 and result.metrics.sr_lift == 0.0
+        assert result.metrics.ht_share < 0.1
+
+
+def test_retarget_cli_writes_trajectory_and_refuses_bad_input(tiny_dataset, tmp_path):
+    seq_path = tmp_path / "seq.npz"
+    _lift_place(tiny_dataset).slice(30, 50).save(seq_path)
+    out = tmp_path / "traj.npz"
+    runner = CliRunner()
+    ok = runner.invoke(app, ["retarget", str(seq_path), "--robot", "shadow", "-o", str(out)])
+    assert ok.exit_code == 0, ok.output
+    traj = Retargeting.load(out)
+    hand = next(iter(traj.hands.values()))
+    assert traj.robot == "shadow" and hand.joints.shape == (20, len(hand.joint_names))
+    assert hand.joint_names[0].endswith("WRJ2") and hand.tip_error.shape == (20, 5)
+
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, x=np.zeros(3))
+    cases = [
+        (["retarget", str(tmp_path / "none.npz"), "-o", str(out)], "no such sequence file"),
+        (["retarget", str(seq_path), "--robot", "nao", "-o", str(out)], "unknown robot 'nao'"),
+        (["retarget", str(bad), "-o", str(tmp_path / "t2.npz")], "HOISequence"),
+        (["simulate", str(seq_path), "--trials", "0"], "--trials 0"),
+    ]
+    for args, message in cases:
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2 and message in result.output, result.output
+        assert len(result.output.strip().splitlines()) == 1
+    assert not (tmp_path / "t2.npz").exists()
+    with pytest.raises(HoisynthError, match="not a retargeting file"):
+        Retargeting.load(bad)
