@@ -585,11 +585,11 @@ class HOIPipeline:
         """(grasp frames, frames) for ``text`` when the config gives none: the training medians
         of the action the prompt names (``model.json``'s ``lengths_by_action``), else of all
         training sequences."""
-        from hoisynth.text.prompt import parse_action_from_text
+        from hoisynth.text.prompt import parse_prompt
 
         n_g = int(self.full.info.get("median_grasp_frames", 35))
         n = int(self.full.info.get("median_frames", 150))
-        typical = self.lengths_by_action.get(parse_action_from_text(text) or "")
+        typical = self.lengths_by_action.get(parse_prompt(text).action or "")
         if typical:
             n_g, n = int(typical["grasp_frames"]), int(typical["frames"])
         return n_g, n
@@ -757,7 +757,7 @@ class HOIPipeline:
         that does not look English gets a :class:`PromptWarning` (the encoder is English-only).
         """
         from hoisynth.text.language import language_warning
-        from hoisynth.text.prompt import parse_hands_from_text
+        from hoisynth.text.prompt import parse_prompt
 
         cfg = config or GenerationConfig()
         text = check_prompt(text)
@@ -772,7 +772,7 @@ class HOIPipeline:
         if cfg.postprocess and cfg.refine_contacts:  # one grid for all samples
             sdf = self.object_sdf(res.mesh)
         # A text naming both hands has both hold the object; else the nearest one does.
-        holders = ("right", "left") if parse_hands_from_text(text) == "both" else None
+        holders = ("right", "left") if parse_prompt(text).hands == "both" else None
         for b in range(num_samples):
             seq = self._decode(
                 res.full[b].numpy(), res.mesh, text, res.grasp_frames, cfg, sdf, holders

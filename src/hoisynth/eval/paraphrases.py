@@ -121,3 +121,58 @@ def _all_text_labels():  # noqa: ANN202 - list[TextLabels]
                 steps = tuple(ActionStep(*step) for step in plan(hand))
                 out.append(TextLabels(name, action, steps, "both" if action == "pass" else hand))
     return out
+
+
+@dataclass
+class ParaphraseResult:
+    """How generations from the paraphrase prompts follow them.
+
+    Attributes:
+        prompts: the prompts generated from.
+        recognized: per prompt, the action class the recognizer reads in the motion.
+        active_hands: per prompt, the hand(s) that hold the object after the grasp.
+        action_accuracy: share of prompts whose motion is recognized as the prompt's action.
+        hands_accuracy: share of the prompts naming hands whose named hands act.
+    """
+
+    prompts: list[ParaphrasePrompt]
+    recognized: list[str]
+    active_hands: list[str]
+    action_accuracy: float
+    hands_accuracy: float
+
+
+def evaluate_paraphrases(
+    pipe,  # noqa: ANN001 - HOIPipeline
+    prompts: list[ParaphrasePrompt],
+    recognizer=None,  # noqa: ANN001 - ActionRecognizer (default: the shipped one)
+    seed: int = 0,
+    progress: bool = True,
+) -> ParaphraseResult:
+    """Generate one motion per prompt (on its object) and read back its action and hands."""
+    import numpy as np
+    from tqdm import tqdm
+
+    from hoisynth.eval.benchmark import DEFAULT_RECOGNIZER
+    from hoisynth.eval.recognition import embed_sequences, load_recognizer
+
+    recognizer = recognizer or load_recognizer(DEFAULT_RECOGNIZER)
+    seqs, hands = [], []
+    for k, prompt in enumerate(tqdm(prompts, desc="paraphrases", disable=not progress)):
+        seq = pipe.generate(prompt.text, prompt.object, 1, seed + k)[0]
+        seqs.append(seq)
+        hands.append(pipe.summarize([seq])[0]["active_hands"])
+    _, logits = embed_sequences(recognizer, seqs, pipe.hand_model)
+    recognized = [recognizer.classes[i] for i in np.asarray(logits).argmax(1)]
+    named = [(p.hands, h) for p, h in zip(prompts, hands, strict=True) if p.hands != "none"]
+    return ParaphraseResult(
+        prompts=list(prompts),
+        recognized=recognized,
+        active_hands=hands,
+        action_accuracy=float(
+            np.mean([r == p.action for r, p in zip(recognized, prompts, strict=True)])
+        ),
+        hands_accuracy=float(np.mean([want == got for want, got in named]))
+        if named
+        else float("nan"),
+    )
