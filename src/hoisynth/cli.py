@@ -1031,10 +1031,10 @@ def generate(
     )
     load_s = time.perf_counter() - t0
     if grasp_ref == "synth":  # with the model's own hand model (OpenHand or MANO)
-        from hoisynth.text.prompt import parse_hands_from_text
         from hoisynth.hands import create
+        from hoisynth.text.prompt import parse_prompt
 
-        named = parse_hands_from_text(jobs[0][0]) or "right"
+        named = parse_prompt(jobs[0][0]).hands or "right"
         sides = ("right", "left") if named == "both" else (named,)
         hand = create(pipe.hand_model.name, mano_dir, flat_hand_mean=True)
         reference = GraspReference.synthesize(objects[jobs[0][1] or object_], sides, hand)
