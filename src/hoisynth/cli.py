@@ -1165,7 +1165,9 @@ def data_reconstruct(
     for r in results:
         typer.echo(f"{r.name}: " + ("accepted" if r.accepted else f"rejected: {r.reason}"))
     ok = sum(r.accepted for r in results)
-    typer.echo(f"accepted {ok} of {len(results)}; wrote {out / 'index.json'}, {out / 'report.json'}")
+    typer.echo(
+        f"accepted {ok} of {len(results)}; wrote {out / 'index.json'}, {out / 'report.json'}"
+    )
 
 
 @data_app.command("stats")
