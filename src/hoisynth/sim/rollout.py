@@ -35,7 +35,7 @@ class ControlConfig:
     control_every: int = 5
     settle_s: float = 0.3
     squeeze_rate: float = 2.0
-    squeeze_max: float = 0.3
+    squeeze_max: float = 0.6
     randomise: float = 0.2
 
 
