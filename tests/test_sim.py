@@ -124,6 +124,7 @@ def test_retarget_cli_writes_trajectory_and_refuses_bad_input(tiny_dataset, tmp_
         (["retarget", str(seq_path), "--robot", "nao", "-o", str(out)], "unknown robot 'nao'"),
         (["retarget", str(bad), "-o", str(tmp_path / "t2.npz")], "HOISequence"),
         (["simulate", str(seq_path), "--trials", "0"], "--trials 0"),
+        (["simulate", str(seq_path), "--render", str(tmp_path / "a.mp4")], "only .gif"),
     ]
     for args, message in cases:
         result = runner.invoke(app, args)

@@ -61,8 +61,20 @@ def simulate_cmd(
     trials: Annotated[int, typer.Option(help="Trials (trial 0 nominal, others randomised).")] = 10,
     seed: Annotated[int, typer.Option(help="Seed of the per-trial randomisation.")] = 0,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Also write JSON here.")] = None,
+    render: Annotated[
+        Path | None, typer.Option(help="Also render trial 0 to this .gif (MuJoCo, offscreen).")
+    ] = None,
 ) -> None:
     """Retarget and simulate in MuJoCo: SR (both wordings, strict), HT, drop time, knocked."""
+    import os
+    import sys
+
+    if render is not None:
+        if render.suffix.lower() != ".gif":
+            raise HoisynthError(f"--render {render}: only .gif is written; pass a .gif name")
+        _out_file(render)
+        if "mujoco" not in sys.modules:
+            os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen context
     from hoisynth._io import atomic_write_text
     from hoisynth.sim.motion import human_motion, load_sequence
     from hoisynth.sim.simulate import SimConfig, simulate
@@ -72,7 +84,9 @@ def simulate_cmd(
         raise HoisynthError(f"--trials {trials}: need at least 1")
     if out is not None:
         _out_file(out)
-    result = simulate(human_motion(load_sequence(seq)), robot, SimConfig(trials=trials, seed=seed))
+    motion = human_motion(load_sequence(seq))
+    config = SimConfig(trials=trials, seed=seed)
+    result = simulate(motion, robot, config)
     m = result.metrics
     typer.echo(
         f"{seq.name} {robot} hands={','.join(result.sides) or 'none'} trials={trials}: "
@@ -84,6 +98,11 @@ def simulate_cmd(
     if out is not None:
         atomic_write_text(out, json.dumps(result.as_dict(), indent=1) + "\n")
         typer.echo(f"wrote {out}")
+    if render is not None:
+        from hoisynth.sim.render import render_trial
+
+        render_trial(motion, result.trajectory, config, render)
+        typer.echo(f"wrote {render}")
 
 
 def bench_sim_cmd(

@@ -16,6 +16,7 @@ so the same seed gives the same numbers.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -89,8 +90,12 @@ def run_trial(
     seed: int,
     trial: int,
     ctl: ControlConfig,
+    on_frame: Callable[[int, mujoco.MjData], None] | None = None,
 ) -> TrialRecord:
-    """Simulate one trial of ``traj`` (robot-scale world) and record it frame by frame."""
+    """Simulate one trial of ``traj`` (robot-scale world) and record it frame by frame.
+
+    ``on_frame(t, data)`` is called after each recorded frame (e.g. to render it).
+    """
     m = scene.model
     fscale, mscale = trial_factors(seed, trial, ctl.randomise)
     nominal = (m.geom_friction[scene.object_geoms, 0].copy(), m.body_mass[scene.object_body],
@@ -99,14 +104,16 @@ def run_trial(
     m.body_mass[scene.object_body] = nominal[1] * mscale
     m.body_inertia[scene.object_body] = nominal[2] * mscale
     try:
-        return _run(scene, traj, object_pos0, object_rot0, num_frames, ctl, fscale, mscale)
+        return _run(
+            scene, traj, object_pos0, object_rot0, num_frames, ctl, fscale, mscale, on_frame
+        )
     finally:
         m.geom_friction[scene.object_geoms, 0] = nominal[0]
         m.body_mass[scene.object_body] = nominal[1]
         m.body_inertia[scene.object_body] = nominal[2]
 
 
-def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale) -> TrialRecord:  # noqa: ANN001
+def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale, on_frame) -> TrialRecord:  # noqa: ANN001
     m = scene.model
     d = mujoco.MjData(m)
     H = len(scene.hands)
@@ -192,4 +199,6 @@ def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale) -> Trial
         com[t] = d.xipos[scene.object_body]
         quat[t] = d.qpos[qp + 3 : qp + 7]
         hand_c[t], table_c[t], n_fing[t] = hand, table, int(touching.sum())
+        if on_frame is not None:
+            on_frame(t, d)
     return TrialRecord(com, quat, hand_c, table_c, n_fing, unstable, fscale, mscale)

@@ -14,7 +14,9 @@
 - Collisions: hand geoms (contype 2, conaffinity 0) collide with the object and the table
   (contype 1, conaffinity 3) but not with themselves or the other hand, as in the retargeting.
 - Solver: ``implicitfast`` (the Allegro's stiff position servos with zero joint damping blow up
-  under Euler within a few steps), elliptic friction cones, ``impratio`` 10, 2 ms steps.
+  under Euler within a few steps), elliptic friction cones, ``impratio`` 10, 2 ms steps, and 3
+  no-slip iterations (without them soft contacts let a held object creep out of a grasp: on a
+  17-sequence one-hand scan, Allegro, 1 trial, SR 18 % without, 29 % with).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ class SceneConfig:
     timestep: float = 0.002
     integrator: str = "implicitfast"
     impratio: float = 10.0
+    noslip_iterations: int = 3
     density: float = 400.0  # kg/m^3 of the real-size object
     mass_range: tuple[float, float] = (0.03, 0.5)
     friction: float = 1.0
@@ -100,6 +103,7 @@ def build_scene(
     s.option.integrator = getattr(mujoco.mjtIntegrator, "mjINT_" + cfg.integrator.upper())
     s.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     s.option.impratio = cfg.impratio
+    s.option.noslip_iterations = int(cfg.noslip_iterations)
     s.worldbody.add_light(pos=[0, -0.6, 1.5], dir=[0, 0.4, -1], diffuse=[0.8, 0.8, 0.8])
     s.worldbody.add_geom(
         name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[1.0, 1.0, 0.02], pos=[0, 0, -0.02],

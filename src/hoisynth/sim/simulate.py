@@ -45,6 +45,7 @@ class SimResult:
         retarget: retargeting diagnostics (:meth:`Retargeting.summary`).
         seconds: wall time of retargeting and of simulating all trials.
         records: raw per-frame records (not serialised).
+        trajectory: the retargeting that was simulated (not serialised).
     """
 
     robot: str
@@ -54,6 +55,7 @@ class SimResult:
     retarget: dict[str, float]
     seconds: dict[str, float]
     records: list[TrialRecord] = field(default_factory=list, repr=False)
+    trajectory: Retargeting | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
         return {
@@ -106,4 +108,5 @@ def simulate(motion: HumanMotion, robot: str, config: SimConfig | None = None) -
         retarget=traj.summary(),
         seconds={"retarget": t1 - t0, "simulate": t2 - t1},
         records=records,
+        trajectory=traj,
     )
