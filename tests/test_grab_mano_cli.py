@@ -17,7 +17,7 @@ import pytest
 import torch
 from typer.testing import CliRunner, Result
 
-from annotation_fixture import FakeAnnotation, write_fake_annotations
+from annotation_fixture import GRAB_FIXTURE_ANNOTATIONS, FakeAnnotation, write_fake_annotations
 from grab_fixture import FakeGrab, write_fake_grab
 from hoisynth.cli import app
 from hoisynth.data.index import DatasetIndex, DatasetIndexError, IndexRecord
@@ -37,16 +37,7 @@ SEQUENCES = [
     ("s2", "cube", "squeeze", 7),  # not annotated: no texts, sits out of text-conditioned training
 ]
 ANNOTATIONS = [
-    FakeAnnotation(
-        "000075",
-        "s1_mug_drink_1",
-        "The person picks up the mug with their right hand, drinks from it and puts it down.",
-    ),
-    FakeAnnotation(
-        "000001",
-        "s1_stapler_pick_all",
-        "The person lifts the stapler with their right hand and places it back on the table.",
-    ),
+    *GRAB_FIXTURE_ANNOTATIONS[:2],
     FakeAnnotation(
         "000746",
         "s10_apple_pick_all",
@@ -98,14 +89,6 @@ def finite(row: dict, key: str) -> float:
     value = row[key]["mean"]
     assert value is not None and math.isfinite(value), (key, row[key])
     return float(value)
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
