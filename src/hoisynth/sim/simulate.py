@@ -58,14 +58,27 @@ class SimResult:
     trajectory: Retargeting | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
-        return {
-            "robot": self.robot,
-            "sides": self.sides,
-            "metrics": self.metrics.as_dict(),
-            "retarget": self.retarget,
-            "seconds": self.seconds,
-            "trials": [asdict(t) for t in self.trials],
-        }
+        """Plain JSON-ready dict (nan becomes None)."""
+
+        def clean(x):  # noqa: ANN001, ANN202
+            if isinstance(x, float) and x != x:
+                return None
+            if isinstance(x, dict):
+                return {k: clean(v) for k, v in x.items()}
+            if isinstance(x, list):
+                return [clean(v) for v in x]
+            return x
+
+        return clean(
+            {
+                "robot": self.robot,
+                "sides": self.sides,
+                "metrics": self.metrics.as_dict(),
+                "retarget": self.retarget,
+                "seconds": self.seconds,
+                "trials": [asdict(t) for t in self.trials],
+            }
+        )
 
 
 def reference_com(scene: Scene, motion: HumanMotion, scale: float) -> np.ndarray:
