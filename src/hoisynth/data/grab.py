@@ -40,7 +40,6 @@ files, the unseen-object and unseen-subject splits, ``index.json`` and ``splits.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -57,6 +56,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from hoisynth._io import atomic_write_text
+from hoisynth._pickle import ArrayUnpickler
 from hoisynth.data.boundary import contact_counts, diffh2o_grasp_boundary
 from hoisynth.data.grab_annotations import (
     GRAB_ACTION_NAMES,
@@ -64,6 +64,7 @@ from hoisynth.data.grab_annotations import (
     GrabAnnotations,
     SequenceTexts,
     parse_sequence_name,
+    read_csv_texts,
 )
 from hoisynth.data.index import DatasetIndex, IndexRecord
 from hoisynth.data.sequence import HandTrack, HOISequence
@@ -71,13 +72,6 @@ from hoisynth.errors import AnnotationError, HoisynthError, MissingAssetError
 from hoisynth.hands.mirror import mirror_axis_angle_np, mirror_pose
 from hoisynth.hands.model_data import NUM_POSE_PARAMS
 from hoisynth.hands.parametric import ParametricHand
-
-try:  # numpy >= 2 moved the reconstruction helpers; pickles name either module
-    from numpy._core import multiarray as _np_multiarray
-    from numpy._core import numeric as _np_numeric
-except ImportError:  # pragma: no cover - numpy 1.x
-    from numpy.core import multiarray as _np_multiarray  # type: ignore[no-redef]
-    from numpy.core import numeric as _np_numeric  # type: ignore[no-redef]
 
 __all__ = [
     "GRAB_URL",
@@ -132,32 +126,6 @@ class GrabConfigError(HoisynthError):
 
 
 # ============================================================================ safe npz reading
-def _allowed_globals() -> dict[tuple[str, str], Any]:
-    allowed: dict[tuple[str, str], Any] = {("numpy", "ndarray"): np.ndarray}
-    allowed[("numpy", "dtype")] = np.dtype
-    for mod in ("numpy.core.multiarray", "numpy._core.multiarray"):
-        allowed[(mod, "_reconstruct")] = _np_multiarray._reconstruct
-        allowed[(mod, "scalar")] = _np_multiarray.scalar
-    frombuffer = getattr(_np_numeric, "_frombuffer", None)
-    if frombuffer is not None:  # protocol-5 pickles of numeric arrays
-        for mod in ("numpy.core.numeric", "numpy._core.numeric"):
-            allowed[(mod, "_frombuffer")] = frombuffer
-    return allowed
-
-
-_ALLOWED_GLOBALS = _allowed_globals()
-
-
-class _ArrayUnpickler(pickle.Unpickler):
-    """Rebuilds numpy arrays, numpy scalars and plain containers; refuses every other global."""
-
-    def find_class(self, module: str, name: str) -> Any:
-        found = _ALLOWED_GLOBALS.get((module, name))
-        if found is None:
-            raise pickle.UnpicklingError(f"refusing to load global {module}.{name}")
-        return found
-
-
 def _fmt_err(path: Path, problem: str, fix: str = "re-download it") -> GrabFormatError:
     return GrabFormatError(" ".join(f"GRAB file {path}: {problem}; {fix}".split()))
 
@@ -179,13 +147,13 @@ def _read_header(fp: Any, path: Path, key: str) -> tuple[tuple[int, ...], np.dty
 
 
 def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, path: Path, key: str) -> np.ndarray:
-    """One ``.npy`` member; object arrays go through :class:`_ArrayUnpickler`."""
+    """One ``.npy`` member; object arrays go through :class:`hoisynth._pickle.ArrayUnpickler`."""
     with zf.open(info) as fp:
         shape, dtype = _read_header(fp, path, key)
         if dtype.hasobject:
             # What follows the header of an object array is a pickle of the whole array.
             try:
-                value = _ArrayUnpickler(fp, encoding="latin1").load()
+                value = ArrayUnpickler(fp, encoding="latin1").load()
             except pickle.UnpicklingError as exc:
                 raise _fmt_err(
                     path, f"array {key!r} holds unsafe or corrupt pickled data ({exc})"
@@ -883,7 +851,7 @@ class _TextSource:
             if all((folder / f).is_file() for f in ("file_names.txt", "text_annotations.zip")):
                 ann = GrabAnnotations.load(folder)
                 return cls(ann, ann.csv_texts, "annotation folder")
-            return cls(None, _read_csv_texts(path), "csv only")
+            return cls(None, read_csv_texts(path), "csv only")
         if path.is_dir():
             ann = GrabAnnotations.load(path)
             return cls(ann, ann.csv_texts, "annotation folder")
@@ -930,21 +898,6 @@ class _TextSource:
         if split == "objects":
             return parsed.object in UNSEEN_TEST_OBJECTS
         return parsed.subject == 10  # the IMoS unseen-subject split holds out subject 10
-
-
-def _read_csv_texts(path: Path) -> dict[str, str]:
-    texts: dict[str, str] = {}
-    with path.open(encoding="utf-8", newline="") as handle:
-        for number, row in enumerate(csv.reader(handle), start=1):
-            if not row:
-                continue
-            if len(row) != 2:
-                raise AnnotationError(
-                    f"{path.name} row {number} has {len(row)} fields, not 2 (name,text); "
-                    "pass DiffH2O's grab_annotations.csv"
-                )
-            texts[row[0].strip()] = " ".join(row[1].split())
-    return texts
 
 
 # ============================================================================ prepare

@@ -291,7 +291,8 @@ def _read_file_names(path: Path) -> dict[str, str]:
     return names
 
 
-def _read_csv(path: Path) -> dict[str, str]:
+def read_csv_texts(path: Path) -> dict[str, str]:
+    """``grab_annotations.csv`` (``name,"text"`` rows, no header) as name -> cleaned text."""
     texts: dict[str, str] = {}
     with path.open(encoding="utf-8", newline="") as handle:
         for number, row in enumerate(csv.reader(handle), start=1):
@@ -341,7 +342,7 @@ class GrabAnnotations:
         split_paths = {key: _require(root / name) for key, name in SPLIT_FILES.items()}
 
         file_names = _read_file_names(names_path)
-        csv_texts = _read_csv(csv_path)
+        csv_texts = read_csv_texts(csv_path)
         levels: dict[str, dict[str, tuple[list[str], list[bool]]]] = {lv: {} for lv in LEVELS}
         try:
             with zipfile.ZipFile(zip_path) as archive:

@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse
 import torch
 
+from hoisynth._pickle import ARRAY_GLOBALS, ArrayUnpickler
 from hoisynth.errors import HoisynthError, MissingAssetError
 from hoisynth.hands.model_data import (
     MANO_PARENTS,
@@ -32,13 +33,6 @@ from hoisynth.hands.model_data import (
     Side,
 )
 from hoisynth.hands.parametric import ParametricHand
-
-try:  # numpy >= 2 moved the reconstruction helpers; both module names appear in pickles
-    from numpy._core import multiarray as _np_multiarray
-    from numpy._core import numeric as _np_numeric
-except ImportError:  # pragma: no cover - numpy 1.x
-    from numpy.core import multiarray as _np_multiarray  # type: ignore[no-redef]
-    from numpy.core import numeric as _np_numeric  # type: ignore[no-redef]
 
 MANO_DIR_ENV = "HOISYNTH_MANO_DIR"
 MANO_URL = "https://mano.is.tue.mpg.de"
@@ -131,16 +125,8 @@ def _latin1_encode(text: str, encoding: str = "latin1", errors: str = "strict") 
 
 
 def _allowed_globals() -> dict[tuple[str, str], Any]:
-    allowed: dict[tuple[str, str], Any] = {}
-    for mod in ("numpy.core.multiarray", "numpy._core.multiarray"):
-        allowed[(mod, "_reconstruct")] = _np_multiarray._reconstruct
-        allowed[(mod, "scalar")] = _np_multiarray.scalar
-    frombuffer = getattr(_np_numeric, "_frombuffer", None)
-    if frombuffer is not None:  # protocol-5 pickles of numeric arrays (refuses object dtype)
-        for mod in ("numpy.core.numeric", "numpy._core.numeric"):
-            allowed[(mod, "_frombuffer")] = frombuffer
-    allowed[("numpy", "ndarray")] = np.ndarray
-    allowed[("numpy", "dtype")] = np.dtype
+    """The array globals plus what MANO's protocol-0/2 pickles of chumpy objects need."""
+    allowed = dict(ARRAY_GLOBALS)
     for mod in ("copy_reg", "copyreg"):
         allowed[(mod, "_reconstructor")] = _safe_reconstructor
     for mod in ("__builtin__", "builtins"):
@@ -154,8 +140,10 @@ def _allowed_globals() -> dict[tuple[str, str], Any]:
 _ALLOWED_GLOBALS = _allowed_globals()
 
 
-class _RestrictedUnpickler(pickle.Unpickler):
+class _RestrictedUnpickler(ArrayUnpickler):
     """Unpickler that resolves only numpy arrays, sparse matrices and chumpy stand-ins."""
+
+    allowed = _ALLOWED_GLOBALS
 
     def find_class(self, module: str, name: str) -> Any:
         if module == "chumpy" or module.startswith("chumpy."):
@@ -163,10 +151,7 @@ class _RestrictedUnpickler(pickle.Unpickler):
         if module == "scipy.sparse" or module.startswith("scipy.sparse."):
             if name in _SPARSE_CLASSES:
                 return _SPARSE_CLASSES[name]
-        found = _ALLOWED_GLOBALS.get((module, name))
-        if found is None:
-            raise pickle.UnpicklingError(f"refusing to load global {module}.{name}")
-        return found
+        return super().find_class(module, name)
 
 
 def read_mano_pickle(path: str | os.PathLike[str]) -> dict[str, Any]:
