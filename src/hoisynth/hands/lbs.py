@@ -19,44 +19,14 @@ from dataclasses import dataclass
 
 import torch
 
-# Below this squared angle the Rodrigues coefficients use their Taylor series; the closed
-# forms divide by the angle and would give NaN gradients at exactly zero.
-_SMALL_ANGLE_SQ = 1e-6
-
-
-def _rodrigues(axis_angle: torch.Tensor) -> torch.Tensor:
-    """Axis-angle (..., 3) -> rotation matrices (..., 3, 3); smooth (and finite gradients) at 0.
-
-    Uses ``R = I + a K + b K^2`` with ``K`` the cross-product matrix of the axis-angle vector,
-    ``a = sin(t)/t`` and ``b = (1 - cos t)/t^2 = 2 sin^2(t/2)/t^2`` (the half-angle form avoids
-    cancellation in float32).
-    """
-    theta_sq = (axis_angle * axis_angle).sum(-1, keepdim=True)
-    small = theta_sq < _SMALL_ANGLE_SQ
-    # Replace small angles by 1 in the closed-form branch so its gradient stays finite.
-    safe_sq = torch.where(small, torch.ones_like(theta_sq), theta_sq)
-    theta = torch.sqrt(safe_sq)
-    a_exact = torch.sin(theta) / theta
-    half = torch.sin(0.5 * theta) / theta
-    b_exact = 2.0 * half * half
-    a_series = 1.0 - theta_sq / 6.0 + theta_sq * theta_sq / 120.0
-    b_series = 0.5 - theta_sq / 24.0 + theta_sq * theta_sq / 720.0
-    a = torch.where(small, a_series, a_exact).unsqueeze(-1)
-    b = torch.where(small, b_series, b_exact).unsqueeze(-1)
-
-    x, y, z = axis_angle.unbind(-1)
-    zero = torch.zeros_like(x)
-    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1)
-    k = k.reshape(*axis_angle.shape[:-1], 3, 3)
-    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device)
-    return eye + a * k + b * (k @ k)
+from hoisynth.geometry.rotations import axis_angle_to_matrix
 
 
 def axis_angle_to_rotmat(axis_angle: torch.Tensor) -> torch.Tensor:
     """Batched Rodrigues: axis-angle (..., 3) in radians -> rotation matrices (..., 3, 3)."""
     if axis_angle.shape[-1] != 3:
         raise ValueError(f"axis-angle tensor must end in 3, got shape {tuple(axis_angle.shape)}")
-    return _rodrigues(axis_angle)
+    return axis_angle_to_matrix(axis_angle)  # one Rodrigues for the whole project
 
 
 def _check_parents(parents: Sequence[int] | torch.Tensor, num_joints: int) -> list[int]:
@@ -201,7 +171,7 @@ def skin(
     if full_pose.ndim == 4 and full_pose.shape[-2:] == (3, 3):
         rot_mats = full_pose
     elif full_pose.ndim == 3 and full_pose.shape[-1] == 3:
-        rot_mats = _rodrigues(full_pose)
+        rot_mats = axis_angle_to_matrix(full_pose)
     else:
         raise ValueError(
             f"full_pose must be (B, J, 3) or (B, J, 3, 3), got {tuple(full_pose.shape)}"
