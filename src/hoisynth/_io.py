@@ -54,3 +54,27 @@ def atomic_save_npz(path: str | os.PathLike[str], **arrays: np.ndarray) -> None:
     """Save arrays as a compressed ``.npz`` atomically (``path`` should end in ``.npz``)."""
     with atomic_open(path, "wb") as handle:
         np.savez_compressed(handle, **arrays)
+
+
+def check_output_folder(out: Path, flag: str = "--out") -> None:
+    """An output folder must be a folder (or not exist yet) under a writable folder: checked
+    before any work, so a wrong path fails at once instead of after the whole job."""
+    from hoisynth.errors import HoisynthError
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise HoisynthError(f"{flag} {out} is a file; give a folder (it is created if missing)")
+    parent = next((p for p in (out, *out.parents) if p.exists()), Path("."))
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise HoisynthError(f"{flag} {out}: cannot write in {parent}; choose another folder")
+
+
+def check_output_file(out: Path, flag: str = "--out") -> None:
+    """An output file's path must not be a folder, and its folder must be writable (the atomic
+    writers above create missing folders)."""
+    from hoisynth.errors import HoisynthError
+
+    out = Path(out)
+    if out.is_dir():
+        raise HoisynthError(f"{flag} {out} is a folder; give a file name, e.g. {out / 'out'}")
+    check_output_folder(out.parent, flag)

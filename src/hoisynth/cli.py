@@ -141,7 +141,6 @@ def _sequence_hand_model(paths: list[Path], name: str | None, mano_dir: Path | N
 @user_errors
 def info() -> None:
     """Show versions, available hand models and built-in objects."""
-    import os
 
     import torch
 
@@ -878,19 +877,15 @@ def train(
 
 # ---------------------------------------------------------------- generation
 def _check_output_folder(out: Path) -> None:
-    """An output folder must be a folder (or not exist yet) that can be written."""
-    if out.exists() and not out.is_dir():
-        raise HoisynthError(f"--out {out} is a file; give a folder (it is created if missing)")
-    parent = next((p for p in (out, *out.parents) if p.exists()), Path("."))
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise HoisynthError(f"--out {out}: cannot write in {parent}; choose another folder")
+    from hoisynth._io import check_output_folder
+
+    check_output_folder(out)
 
 
 def _check_output_file(out: Path) -> None:
-    """An output file's path must not be a folder, and its folder must be writable."""
-    if out.is_dir():
-        raise HoisynthError(f"--out {out} is a folder; give a file name, e.g. {out / 'out'}")
-    _check_output_folder(out.parent)
+    from hoisynth._io import check_output_file
+
+    check_output_file(out)
 
 
 def _progress_bar(total: int, desc: str, unit: str = "it"):  # noqa: ANN202 - tqdm

@@ -19,11 +19,10 @@ __all__ = ["register"]
 RobotOption = Annotated[str, typer.Option("--robot", help="Robot hand: allegro or shadow.")]
 
 
-def _out_file(out: Path) -> None:
-    if out.is_dir():
-        raise HoisynthError(f"--out {out} is a folder; give a file name, e.g. {out / 'traj.npz'}")
-    if not out.parent.exists():
-        raise HoisynthError(f"--out {out}: folder {out.parent} does not exist; create it first")
+def _out_file(out: Path, flag: str = "--out") -> None:
+    from hoisynth._io import check_output_file
+
+    check_output_file(out, flag)
 
 
 def _check_robot(robot: str) -> None:
@@ -72,7 +71,7 @@ def simulate_cmd(
     if render is not None:
         if render.suffix.lower() != ".gif":
             raise HoisynthError(f"--render {render}: only .gif is written; pass a .gif name")
-        _out_file(render)
+        _out_file(render, "--render")
         if "mujoco" not in sys.modules:
             os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen context
     from hoisynth._io import atomic_write_text
