@@ -22,7 +22,6 @@ translations).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import warnings
@@ -51,11 +50,9 @@ CONTACT_DISTANCE_M = 0.005
 
 
 def _mesh_key(mesh: ObjectMesh) -> str:
-    """A key of a mesh's arrays, in float32 (what a saved sequence holds), so the mesh a sample
-    was generated for and the mesh read back from the sample share their SDF grid."""
-    digest = hashlib.sha1(np.ascontiguousarray(mesh.vertices, np.float32).tobytes())
-    digest.update(np.ascontiguousarray(mesh.faces, np.int64).tobytes())
-    return digest.hexdigest()
+    """The fingerprint of a mesh rounded to float32 (what a saved sequence holds), so the mesh a
+    sample was generated for and the mesh read back from the sample share their SDF grid."""
+    return ObjectMesh(mesh.vertices.astype(np.float32), mesh.faces, mesh.name).fingerprint
 
 
 class PromptWarning(UserWarning):
