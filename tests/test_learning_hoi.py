@@ -67,10 +67,10 @@ STEPS = {"transformer-tiny": 150, "dit-tiny": 150, "unet1d-tiny": 120}
 EXTRA_STEPS = {
     ("transformer-tiny", "diffusion-eps"): 250,
     ("dit-tiny", "diffusion-eps"): 200,
-    ("unet1d-tiny", "diffusion-eps"): 300,
+    ("unet1d-tiny", "diffusion-eps"): 220,  # 300 took 30 s on an idle 2-core machine
     ("unet1d-tiny", "flow-v"): 200,
 }
-# unet1d-tiny + epsilon stays far from the data in pose after 300 steps (its samples' window
+# unet1d-tiny + epsilon stays far from the data in pose after 220 steps (its samples' window
 # means scatter; the output GroupNorm of 2-channel groups removes each group's window mean, so
 # the noise's window mean is hard to predict). It beats noise and its untrained self by a wide
 # margin but not the frozen mean pose, so that one comparison is skipped for it.
