@@ -3,7 +3,7 @@
 Data: the grasp-stage (approach) features of the session's tiny synthetic dataset, the real
 feature pipeline (``prepare_features`` + ``HOIStageDataset``), cut into 16-frame windows (stride
 4, 37 windows) of the two wrists' positions relative to the object (6 columns, z-scored over the
-windows). Each (process, backbone) pair trains for 150-300 steps (a few seconds); one sample per
+windows). Each (process, backbone) pair trains for 150-250 steps (a few seconds); one sample per
 training window (same condition, fixed seed) is compared with the windows by the sliced
 Wasserstein distance on :func:`frame_and_motion` pairs (pose plus 5 x frame-to-frame change, so
 rough noise and frozen poses both score badly). The trained model must be at most half as far
