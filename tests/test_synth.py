@@ -48,10 +48,18 @@ def test_every_action_plan_is_well_formed(action: str) -> None:
     plan = plan_choreography(action, hands, np.array([0.0, 0.05, 0.0]), 0.1, rng)
     times = np.linspace(0, plan.duration, 200)
     pos, rot = plan.object_track.sample(times)
-    # The object is static on the table until the grasp, ends back on the table, upright.
+    # The object is static on the table until the grasp, ends back on the table, upright
+    # (turned over: upside down, resting on its top, so its base is one height up).
     before = times <= plan.grasp_time
     np.testing.assert_allclose(pos[before], pos[:1].repeat(before.sum(), 0), atol=1e-12)
-    assert abs(pos[-1, 2]) < 1e-9 and rot[-1].magnitude() < 1e-9
+    if action == "turn_over":
+        assert abs(pos[-1, 2] - 0.1) < 1e-9 and abs(rot[-1].magnitude() - np.pi) < 1e-9
+        up = rot.apply(np.array([0.0, 0.0, 0.1]))  # the object's top, relative to its base
+        assert (pos[:, 2] + np.minimum(up[:, 2], 0.0)).min() >= -1e-9, "top through the table"
+    else:
+        assert abs(pos[-1, 2]) < 1e-9 and rot[-1].magnitude() < 1e-9
+    if action == "move":
+        assert np.linalg.norm(pos[-1, :2] - pos[0, :2]) > 0.1, "a move ends somewhere else"
     assert pos[:, 2].min() >= -1e-9, "the object must never go below the table"
     assert pos[:, 2].max() > 0.05, "every action lifts the object"
     assert plan.duration <= 11.0

@@ -106,7 +106,9 @@ def looks_grammatical(text: str) -> bool:
     words = re.findall(r"[A-Za-z']+", text)
     repeated = any(a.lower() == b.lower() for a, b in zip(words, words[1:], strict=False))
     return (
-        re.fullmatch(r"The [a-z][a-z ,'-]*[a-z]\.", text) is not None
+        # One or two sentences, each starting with a capital letter (subjects, imperatives,
+        # passives, "Using only their right hand, ..." structures of text_styles).
+        re.fullmatch(r"([A-Z][a-z ,'-]*[a-z]\. ?){1,2}", text) is not None
         and not repeated
         and "  " not in text
         and " ," not in text
@@ -124,7 +126,7 @@ def test_every_class_and_hand(labels: TextLabels) -> None:
         assert len(captions) == 3
         for caption in captions:
             assert looks_grammatical(caption), caption
-            assert f"the {labels.object_name}" in caption, caption
+            assert f"the {labels.object_name}" in caption.lower(), caption
     for caption in texts["simple"]:  # DiffH2O's simple texts name no hand
         assert not re.search(r"\b(right|left)\b", caption), caption
     for caption in texts["grasp"]:

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from hoisynth.data.text_styles import SUBJECTS, Structures, hand_once
 from hoisynth.errors import AnnotationError
 
 LEVELS: tuple[str, ...] = ("simple", "detailed", "grasp")
@@ -454,6 +455,8 @@ class _Narrator:
                 f"moves {o} to {target}{h}",
                 f"slides {o} over to {target}{h}",
                 f"moves {o} over to {target}{h} and sets {self.it} down",
+                f"carries {o} over to {target}{h}",
+                f"relocates {o} to {target}{h}",
             )
         )
 
@@ -501,6 +504,8 @@ class _Narrator:
                 f"holds {o} up to their eyes and turns {it} around{h} to look at {it} "
                 "from all sides",
                 f"examines {o}{h}, rotating {it} in front of their eyes",
+                f"takes a close look at {o}{h}, turning {it} this way and that",
+                f"has a good look at {o}{h} from every side",
             )
         )
 
@@ -513,6 +518,8 @@ class _Narrator:
                 f"drinks from {o}{h}",
                 f"takes a sip from {o}{h}",
                 f"raises {o} to their mouth{h} and drinks from {self.it}",
+                f"takes a drink from {o}{h}",
+                f"sips from {o}{h}",
             )
         )
 
@@ -526,6 +533,8 @@ class _Narrator:
                 f"pours from {o}{h}{into}",
                 f"tilts {o} sideways{h} as if pouring{into}",
                 f"tips {o} over{h} to pour out {self.its} contents{into}",
+                f"tilts {o}{h} and pours{into}",
+                f"pours something out of {o}{h}{into}",
             )
         )
 
@@ -538,6 +547,9 @@ class _Narrator:
                 f"shakes {o} vigorously{h}",
                 f"holds {o} up and shakes {self.it}{h} a few times",
                 f"shakes {o} up and down{h}",
+                f"gives {o} a shake{h}",
+                f"gives {o} a few quick shakes{h}",
+                f"shakes {o} back and forth{h} a few times",
             )
         )
 
@@ -545,7 +557,13 @@ class _Narrator:
         o = self.obj()
         h = self.hand_phrase(hand)
         return self.pick.choice(
-            (f"turns {o} over{h}", f"flips {o} over{h}", f"turns {o} upside down{h}")
+            (
+                f"turns {o} over{h}",
+                f"flips {o} over{h}",
+                f"turns {o} upside down{h}",
+                f"rolls {o} upside down{h}",
+                f"flips {o}{h} so that {self.its} top faces down",
+            )
         )
 
     def pick_place_repeat(self, hand: str, place: str | None) -> str:
@@ -671,19 +689,23 @@ def _detailed(labels: TextLabels, pick: _Picker) -> str:
     single = labels.hands_used if labels.hands_used == labels.hands else None
     no_pass = all(s.verb != "pass" for s in labels.plan)
     uniform = all(s.hand in (None, single) for s in labels.plan)
-    suffix = ""
-    if single is not None and no_pass and uniform and len(labels.plan) >= 2 and pick.chance(0.25):
-        # "..., and then places it back on the table, all using their right hand."
+    prefix = suffix = ""
+    if single is not None and no_pass and uniform and len(labels.plan) >= 2 and pick.chance(0.3):
+        # The hand said once: "Using only their right hand, the person ..." or "..., all
+        # using their right hand."
         narrator.drop_hands = True
-        lead = pick.choice(("always", "all", "all"))
-        suffix = f", {lead} {_with_hand(single, pick)}"
+        prefix, suffix = hand_once(single, pick)
     clauses = [narrator.clause(step) for step in labels.plan]
-    body = _join(clauses, pick) + suffix
+    if labels.action == "pick_place_repeat" and not _says_repeat(_join(clauses, pick)):
+        clauses[-1] += ", repeating this several times"
+    structures = Structures(pick, lambda parts: _join(parts, pick))
+    return structures.sentence(clauses, hand_prefix=prefix, hand_suffix=suffix)
+
+
+def _says_repeat(body: str) -> bool:
     from hoisynth.text.prompt import parse_action_from_text  # the reader of these captions
 
-    if labels.action == "pick_place_repeat" and parse_action_from_text(body) != labels.action:
-        body += ", repeating this several times"
-    return _sentence(body)
+    return parse_action_from_text(body) == "pick_place_repeat"
 
 
 _SIMPLE: dict[str, tuple[str, ...]] = {
@@ -725,10 +747,34 @@ _SIMPLE: dict[str, tuple[str, ...]] = {
 }
 
 
+#: Simple captions in the passive voice ("The mug is lifted and put back down.").
+_SIMPLE_PASSIVE: dict[str, tuple[str, ...]] = {
+    "lift_place": ("{O} {be} lifted and put back down", "{O} {be} picked up and set down again"),
+    "pick_place_repeat": (
+        "{O} {be} picked up and put down again and again",
+        "{O} {be} lifted several times",
+    ),
+    "pass": ("{O} {be} passed from one hand to the other", "{O} {be} moved to the other hand"),
+    "handover": ("{O} {be} handed to someone else", "{O} {be} given to another person"),
+    "inspect": ("{O} {be} examined closely", "{O} {be} looked at from all sides"),
+    "drink": ("{O} {be} brought to the mouth for a sip", "{O} {be} used to drink from"),
+    "pour": ("{O} {be} tilted to pour", "{O} {be} tipped as if pouring"),
+    "shake": ("{O} {be} shaken", "{O} {be} shaken a few times"),
+    "move": ("{O} {be} moved to another spot", "{O} {be} carried to a new place on the table"),
+    "turn_over": ("{O} {be} turned over", "{O} {be} flipped upside down"),
+}
+
+
 def _simple(labels: TextLabels, pick: _Picker) -> str:
-    template = pick.choice(_SIMPLE[labels.action])
     it = "them" if labels.is_plural else "it"
-    return _sentence(template.format(o=f"the {labels.object_name}", it=it))
+    name = f"the {labels.object_name}"
+    if pick.chance(0.15):
+        template = pick.choice(_SIMPLE_PASSIVE[labels.action])
+        be = "are" if labels.is_plural else "is"
+        return template.format(O=name[0].upper() + name[1:], be=be) + "."
+    template = pick.choice(_SIMPLE[labels.action])
+    subject = pick.choice(SUBJECTS) if pick.chance(0.2) else "The person"
+    return f"{subject} {template.format(o=name, it=it)}."
 
 
 def _grasp(labels: TextLabels, pick: _Picker) -> str:

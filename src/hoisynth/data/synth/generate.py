@@ -73,7 +73,7 @@ class SynthConfig:
     grasp_candidates: int = 3
     workers: int = 2
     objects: list[str] | None = None  # restrict to these object names (tests)
-    texts_per_level: int = 3
+    texts_per_level: int = 5
 
 
 @dataclass
@@ -290,8 +290,10 @@ def compose_sequence(
             approach_w = r_world @ (
                 Rotation.from_rotvec(grasp.global_orient).as_matrix().T @ approach
             )
-            pre_t = max(hold.start - rng.uniform(0.3, 0.45), 0.05)
-            move_t = max(pre_t - rng.uniform(0.6, 0.9), 0.0)
+            # Reaching to grasp is slower (aimed) than letting go and retreating, as in people;
+            # it also gives the motion a direction an evaluator can read.
+            pre_t = max(hold.start - rng.uniform(0.35, 0.5), 0.05)
+            move_t = max(pre_t - rng.uniform(0.7, 1.0), 0.0)
             back = -0.06 * approach_w + np.array([0.0, 0.0, 0.02])
             wrist_track.hold(move_t)
             wrist_track.add(pre_t, p_s[0] + back, Rotation.from_matrix(r_world))
@@ -303,13 +305,13 @@ def compose_sequence(
             approach_e = r_e[0] @ (
                 Rotation.from_rotvec(grasp.global_orient).as_matrix().T @ approach
             )
-            off_t = hold.end + rng.uniform(0.25, 0.4)
+            off_t = hold.end + rng.uniform(0.2, 0.3)
             wrist_track.add(
                 off_t,
                 p_e[0] - 0.06 * approach_e + np.array([0, 0, 0.03]),
                 Rotation.from_matrix(r_e[0]),
             )
-            wrist_track.add(off_t + rng.uniform(0.6, 0.9), rest_pos, rest_rot)
+            wrist_track.add(off_t + rng.uniform(0.45, 0.65), rest_pos, rest_rot)
             shape.add(hold.end, 2.0).add(off_t, 1.0).add(off_t + 0.5, 0.0)
             hold_mask |= (times >= hold.start) & (times <= hold.end)
         pos, rot = wrist_track.sample(times)
