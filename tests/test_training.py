@@ -163,6 +163,23 @@ def test_training_is_deterministic(tmp_path):
     assert a.losses != c.losses
 
 
+def test_init_from_starts_at_the_source_weights_and_rejects_another_model(tmp_path):
+    train(tiny_config(max_steps=10), out_dir=tmp_path / "src")
+    src = Trainer(tiny_config(), out_dir=tmp_path / "src", resume=True)
+    fresh = Trainer(tiny_config(seed=9), out_dir=tmp_path / "fresh")
+    tuned = Trainer(tiny_config(seed=9, init_from=str(tmp_path / "src")), out_dir=tmp_path / "ft")
+    src_ema = src.ema.state_dict()
+    tuned_net = tuned.net.state_dict()
+    assert tuned.step == 0
+    for key, value in tuned_net.items():  # the network *and* its EMA start at the source EMA
+        torch.testing.assert_close(value, src_ema[key])
+        torch.testing.assert_close(tuned.ema.state_dict()[key], src_ema[key])
+    assert any(not torch.equal(v, tuned_net[k]) for k, v in fresh.net.state_dict().items())
+    wider = {"backbone_overrides": {"dim": 48, "ff_dim": 64, "num_layers": 1, "num_heads": 2}}
+    with pytest.raises(HoisynthError, match="init_from weights|trained with"):
+        Trainer(tiny_config(init_from=str(tmp_path / "src"), **wider), out_dir=tmp_path / "bad")
+
+
 # ------------------------------------------------------------------ logging
 def test_metrics_csv_and_loss_plot(tmp_path):
     result = train(tiny_config(max_steps=12, log_every=4, ckpt_every=8), out_dir=tmp_path)

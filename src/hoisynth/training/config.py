@@ -127,6 +127,10 @@ class TrainConfig:
         ema_decay, ema_warmup: see :mod:`.ema`.
         cond_drop_prob: classifier-free-guidance condition dropout p.
         feature_weights: (D,) per-feature loss weights or None.
+        init_from: a checkpoint, run folder or exported model stage folder whose EMA weights
+            start the network (and its EMA) instead of random weights: fine-tuning on new
+            data. Optimizer, schedule and step start afresh; ignored when resuming (the run's
+            own checkpoint holds the weights then). The architecture must match.
         precision: ``"auto"`` (bf16 on CUDA if supported, else fp32), ``"fp32"``, ``"bf16"``,
             ``"fp16"``; mixed precision is used on GPU only.
         device: ``"auto"``, ``"cpu"`` or ``"cuda"``.
@@ -163,6 +167,7 @@ class TrainConfig:
     ema_warmup: bool = False
     cond_drop_prob: float = 0.1
     feature_weights: list[float] | None = None
+    init_from: str | None = None
     precision: str = "auto"
     device: str = "auto"
     num_threads: int = 0

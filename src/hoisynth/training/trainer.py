@@ -31,6 +31,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import torch
+from safetensors.torch import load_file
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
@@ -44,10 +45,12 @@ from hoisynth.generative import (
 from hoisynth.models.conditioning import Condition
 from hoisynth.models.registry import backbone_spec
 from hoisynth.training.checkpoint import (
+    EMA_FILE,
     CheckpointPayload,
     list_checkpoints,
     load_checkpoint,
     load_weights,
+    read_checkpoint_config,
     resolve_checkpoint,
     save_checkpoint,
 )
@@ -257,6 +260,8 @@ class Trainer:
 
         torch.manual_seed(cfg.seed)  # identical initial weights on every rank
         self.net = build_network(cfg).to(self.device)
+        if cfg.init_from and not resume:
+            self._init_weights(cfg.init_from)
         self.process = process if process is not None else build_process(cfg)
         self.alignment: nn.Module | None = None
         acfg = cfg.alignment_config()
@@ -346,6 +351,25 @@ class Trainer:
             },
             "data_info": {k: v for k, v in self.data_info.items() if k != "normalization"},
         }
+
+    def _init_weights(self, source: str) -> None:
+        """Start from the EMA weights of another run or exported stage (``init_from``)."""
+        ckpt = resolve_checkpoint(source)
+        meta = read_checkpoint_config(ckpt)
+        state = load_file(str(ckpt / EMA_FILE)) if (ckpt / EMA_FILE).is_file() else None
+        if state is None:
+            raise CheckpointError(
+                f"init_from={source}: {ckpt} has no {EMA_FILE}; give a run, checkpoint or "
+                "exported model stage folder"
+            )
+        load_weights(
+            self.net,
+            state,
+            ckpt=ckpt,
+            what="init_from weights",
+            saved_spec=meta.get("backbone_spec"),
+            wanted_spec=backbone_spec(self.net),
+        )
 
     def _resume(self, resume: bool | str | Path) -> None:
         where = self.ckpt_root if resume is True else Path(resume)
