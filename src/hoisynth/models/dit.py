@@ -5,8 +5,9 @@ manipulation model uses d=512, d_ff=1024; the grasping model uses d=256, d_ff=51
 layers and dropout 0.1. Text is encoded by a frozen T5-Large, projected to d and injected via
 cross-attention. Object geometry uses BPS encoding, projected to 256-dim and concatenated
 per-frame." The global scene token is "injected via AdaLN" and the local scene tokens "via
-cross-attention" (Sec. IV-C); here a per-sample ``cond.extra`` vector joins the AdaLN vector and
-extra token sequences (scene tokens) join the cross-attention context (see :class:`ContextTokens`).
+cross-attention" (Sec. IV-C); here extra token sequences (scene tokens) join the cross-attention
+context and a scene vector (``scene_dim``) joins the AdaLN vector (see :class:`ContextTokens` and
+:mod:`hoisynth.scene`); ``cond.extra`` (the prompt code) joins the AdaLN vector too.
 
 Each block (pre-norm, AdaLN-Zero)::
 
@@ -61,6 +62,9 @@ class DiTConfig:
         time_freq_dim: width of the sinusoidal time features.
         use_pooled_text: also add the pooled text embedding to the AdaLN vector.
         context_dim: width of extra context token sequences (e.g. scene tokens); 0 = none.
+        scene_dim: width of a per-sample vector added to the AdaLN vector through its own
+            learned projection (FlowHOI's global scene token, ``ContextTokens.vector``);
+            0 = none (no parameters, so models without a scene keep their checkpoint keys).
     """
 
     feature_dim: int
@@ -76,6 +80,7 @@ class DiTConfig:
     time_freq_dim: int = 256
     use_pooled_text: bool = False
     context_dim: int = 0
+    scene_dim: int = 0
 
     def __post_init__(self) -> None:
         if self.dim % self.num_heads:
@@ -92,12 +97,15 @@ class ContextTokens:
     """Extra cross-attention tokens (the hook for FlowHOI's scene tokens).
 
     Attributes:
-        tokens: (B, K, context_dim) float.
+        tokens: (B, K, context_dim) float, or None for no tokens (the learned null token).
         mask: (B, K) bool, True on real tokens; None means all real.
+        vector: (B, scene_dim) float added to the AdaLN vector (the global scene token) or None
+            (its learned null).
     """
 
-    tokens: torch.Tensor
+    tokens: torch.Tensor | None
     mask: torch.Tensor | None = None
+    vector: torch.Tensor | None = None
 
 
 class Attention(nn.Module):
@@ -243,6 +251,9 @@ class DiT(nn.Module):
             if cfg.context_dim > 0
             else None
         )
+        self.scene_vector = (
+            NullableVector(cfg.scene_dim, cfg.dim, "scene_vector") if cfg.scene_dim > 0 else None
+        )
         in_dim = cfg.feature_dim + (cfg.object_proj_dim if self.object_embed is not None else 0)
         self.input_proj = nn.Linear(in_dim, cfg.dim)
         self.blocks = nn.ModuleList(
@@ -271,6 +282,14 @@ class DiT(nn.Module):
         enc = self.cond_encoder(cond, b, device)
         c = self.time_embed(t).to(x.dtype)
         c = c + enc.summed(c)
+        if self.scene_vector is not None:
+            vec = None if context is None else context.vector
+            c = c + self.scene_vector(vec, enc.drop).to(c.dtype)
+        elif context is not None and context.vector is not None:
+            raise ModelConfigError(
+                "a scene vector was given but the DiT was built with scene_dim=0; "
+                "build it with scene_dim set to the vector width"
+            )
         if enc.tokens is not None:
             ctx, ctx_mask = enc.tokens, enc.token_mask
         else:
@@ -290,7 +309,7 @@ class DiT(nn.Module):
             )
             ctx = torch.cat([ctx, extra], dim=1)
             ctx_mask = torch.cat([ctx_mask, extra_mask], dim=1)
-        elif context is not None:
+        elif context is not None and context.tokens is not None:
             raise ModelConfigError(
                 "context tokens were given but the DiT was built with context_dim=0; "
                 "build it with context_dim set to the token width"

@@ -1,0 +1,118 @@
+"""Scene metrics: hand-scene and object-scene penetration, collisions, goal reaching.
+
+FlowHOI shows scene compliance only in pictures; these put numbers on it.
+
+- **Penetration** of a point set (hand or object vertices per frame) into the scene: the depth
+  of a vertex is ``max(-sdf_scene(v), 0)`` with the scene's exact box SDF; per frame the deepest
+  vertex counts. ``max_depth_mm`` is the deepest over the sequence, ``mean_depth_mm`` the mean of
+  the per-frame depths, ``collision_frames`` the share of frames deeper than ``threshold``
+  (2 mm by default) and ``collision`` whether any frame is. Vertices are the probe, so a scene
+  edge that cuts between an object's vertices without containing one is not seen (the objects'
+  meshes have vertices every few mm).
+- **Goal reaching**: the object's base centre (its frame origin) at the last frame must lie in
+  the goal region: ``goal_success``; ``goal_distance_m`` is its distance to the region (0
+  inside); ``fde_m`` the final displacement error to a reference end position (FlowHOI's FDE,
+  when the ground truth is known).
+
+:func:`sequence_scene_metrics` computes all of them for a :class:`HOISequence`;
+:func:`summarize` aggregates over sequences (collision rate = share of sequences with a
+collision, goal success rate, means).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from hoisynth.scene.format import GoalRegion, Scene
+
+COLLISION_DEPTH = 0.002
+
+
+@dataclass
+class Penetration:
+    max_depth_mm: float
+    mean_depth_mm: float
+    collision_frames: float
+    collision: bool
+
+
+def penetration(vertices: np.ndarray, scene: Scene, threshold: float = COLLISION_DEPTH,
+                exclude: tuple[str, ...] = ()) -> Penetration:  # fmt: skip
+    """Penetration of vertices (T, V, 3) (or (V, 3), one frame) into the scene."""
+    v = np.asarray(vertices, np.float64)
+    if v.ndim == 2:
+        v = v[None]
+    depth = np.maximum(-scene.sdf(v, exclude=exclude), 0.0).max(axis=1)  # (T,)
+    return Penetration(
+        max_depth_mm=float(depth.max() * 1000.0),
+        mean_depth_mm=float(depth.mean() * 1000.0),
+        collision_frames=float((depth > threshold).mean()),
+        collision=bool((depth > threshold).any()),
+    )
+
+
+@dataclass
+class GoalResult:
+    goal_success: bool
+    goal_distance_m: float
+    fde_m: float | None = None
+
+
+def goal_reaching(final_position: np.ndarray, goal: GoalRegion,
+                  reference: np.ndarray | None = None) -> GoalResult:  # fmt: skip
+    """Does the object's final base centre (3,) lie in the goal region?"""
+    p = np.asarray(final_position, np.float64).reshape(3)
+    fde = None if reference is None else float(np.linalg.norm(p - np.asarray(reference, float)))
+    return GoalResult(bool(goal.contains(p, tol=1e-6)), float(goal.distance(p)), fde)
+
+
+def sequence_scene_metrics(seq, scene: Scene, hand_model=None, goal: str | GoalRegion | None = None,  # noqa: ANN001
+                           reference=None, threshold: float = COLLISION_DEPTH,  # noqa: ANN001
+                           frame_stride: int = 1) -> dict[str, float | bool | None]:  # fmt: skip
+    """Hand-scene and object-scene penetration (+ goal reaching when ``goal`` is given) of a
+    sequence. ``hand_model`` defaults to the one the sequence names (OpenHand for synthetic
+    data); ``reference`` is a sequence or (3,) end position for the FDE."""
+    frames = np.arange(0, seq.num_frames, max(int(frame_stride), 1))
+    out: dict[str, float | bool | None] = {}
+    obj = penetration(seq.object_vertices_world()[frames], scene, threshold)
+    out.update({f"object_scene_{k}": v for k, v in asdict(obj).items()})
+    if seq.present_sides:
+        if hand_model is None:
+            from hoisynth.hands import create
+
+            hand_model = create(seq.hand_model, flat_hand_mean=True)
+        outs = seq.hand_outputs(hand_model, frames)
+        verts = np.concatenate(
+            [o.vertices.detach().double().numpy() for o in outs.values()], axis=1
+        )
+        hand = penetration(verts, scene, threshold)
+        out.update({f"hand_scene_{k}": v for k, v in asdict(hand).items()})
+    if goal is not None:
+        region = scene.goal(goal) if isinstance(goal, str) else goal
+        if reference is not None and hasattr(reference, "object_transl"):
+            reference = reference.object_transl[-1]
+        res = goal_reaching(seq.object_transl[-1], region, reference)
+        out.update(asdict(res))
+    return out
+
+
+def summarize(rows: list[dict]) -> dict[str, float]:
+    """Rates and means over sequences: ``*_collision`` -> share of sequences with a collision,
+    ``goal_success`` -> success rate, numbers -> mean (``*_max_depth_mm`` also as the max)."""
+    out: dict[str, float] = {"sequences": float(len(rows))}
+    keys = sorted({k for r in rows for k in r})
+    for k in keys:
+        vals = [r[k] for r in rows if r.get(k) is not None]
+        if not vals:
+            continue
+        if isinstance(vals[0], bool):
+            out[
+                k.replace("collision", "collision_rate") if k.endswith("collision") else k + "_rate"
+            ] = float(np.mean(vals))
+        else:
+            out[k] = float(np.mean(vals))
+            if k.endswith("max_depth_mm"):
+                out[k.replace("max_depth", "worst_depth")] = float(np.max(vals))
+    return out
