@@ -167,7 +167,9 @@ class FusedSceneEncoder(SceneEncoder):
         self.self_blocks = nn.ModuleList(
             _Block(c.token_dim, c.num_heads) for _ in range(c.perceiver_layers)
         )
-        self.patch = nn.Conv3d(1, c.token_dim, kernel_size=c.patch, stride=c.patch)
+        # Patch embedding: a linear map of each 8x8x4 block (= Conv3d with stride = kernel,
+        # written as reshape + Linear, which is several times faster on CPU, backward included).
+        self.patch = nn.Linear(math.prod(c.patch), c.token_dim)
         n_patches = math.prod(s // p for s, p in zip(c.voxel_shape, c.patch, strict=True))
         self.cls = nn.Parameter(torch.zeros(1, 1, c.token_dim))
         self.pos = nn.Parameter(torch.randn(n_patches + 1, c.token_dim) * 0.02)
@@ -182,6 +184,13 @@ class FusedSceneEncoder(SceneEncoder):
         )  # Phi_u per label, then gathered
         return self.phi_e(batch.geom) + torch.sigmoid(self.alpha) * u
 
+    def patches(self, voxels: torch.Tensor) -> torch.Tensor:
+        """(B, X, Y, Z) -> (B, P, px*py*pz) non-overlapping blocks, x-major."""
+        (px, py, pz), (sx, sy, sz) = self.config.patch, self.config.voxel_shape
+        b = voxels.shape[0]
+        v = voxels.reshape(b, sx // px, px, sy // py, py, sz // pz, pz)
+        return v.permute(0, 1, 3, 5, 2, 4, 6).reshape(b, -1, px * py * pz)
+
     def forward(self, batch: SceneBatch) -> SceneEncoding:
         if tuple(batch.voxels.shape[1:]) != self.config.voxel_shape:
             raise SceneError(
@@ -193,7 +202,7 @@ class FusedSceneEncoder(SceneEncoder):
         lat = self.cross(lat, p, batch.mask)
         for blk in self.self_blocks:
             lat = blk(lat)
-        v = self.patch(batch.voxels[:, None]).flatten(2).transpose(1, 2)
+        v = self.patch(self.patches(batch.voxels))
         v = torch.cat([self.cls.expand(len(v), -1, -1), v], dim=1) + self.pos
         for blk in self.vit:
             v = blk(v)
