@@ -93,12 +93,12 @@ def test_the_pipeline_uses_the_shipped_encodings_of_builtin_objects(name: str) -
     """The fast path on this install: the mesh the pipeline and the data generator place on the
     table is the one the shipped SDF grid and BPS code were computed from."""
     from hoisynth.geometry.bps import BPSBasis
-    from hoisynth.pipeline import DEFAULT_MODEL_DIR, _object_mesh, rest_on_table
+    from hoisynth.pipeline import DEFAULT_MODEL_DIR, load_object, rest_on_table
     from hoisynth.refine import RefineConfig, grid_padding
 
     cfg = RefineConfig()
     basis = BPSBasis.load(DEFAULT_MODEL_DIR / "bps.npz")
-    for mesh in (_object_mesh(name), builtin_object(name).to_object_mesh()):
+    for mesh in (load_object(name), builtin_object(name).to_object_mesh()):
         placed = rest_on_table(mesh)
         assert bm.shipped_sdf(placed, cfg.grid_resolution, grid_padding(cfg)) is not None, name
         assert bm.shipped_bps_code(placed, basis) is not None, name

@@ -111,6 +111,40 @@ def test_bad_inputs_fail_clearly(pipe, tmp_path) -> None:
         HOIPipeline.from_pretrained(tmp_path)
 
 
+def test_a_bad_join_or_sampler_is_refused_before_any_sampling(pipe, monkeypatch) -> None:
+    def no_sampling(*args: object, **kwargs: object) -> None:
+        raise AssertionError("sampled before the request was checked")
+
+    monkeypatch.setattr(pipe, "_sample_stage", no_sampling)
+    text = "The person lifts the glass."
+    with pytest.raises(HoisynthError, match="unknown join 'blend'; use auto, impute or inpaint"):
+        pipe.generate_features(text, "glass_medium", config=GenerationConfig(join="blend"))
+    with pytest.raises(HoisynthError, match="does not fit this flow model; use euler, midpoint"):
+        pipe.generate_features(text, "glass_medium", config=GenerationConfig(sampler="ddim"))
+    with pytest.raises(HoisynthError, match="steps must be >= 1"):
+        pipe.generate_features(text, "glass_medium", config=GenerationConfig(steps=0))
+
+
+def test_metadata_records_the_sampler_and_steps_actually_run(pipe) -> None:
+    from hoisynth.generative.sampling import SAMPLERS
+
+    text = "The person lifts the glass."
+    base = dict(num_frames=60, grasp_frames=30, refine_contacts=False)
+    default = pipe.generate(text, "glass_medium", 1, 0, GenerationConfig(**base))[0]
+    # A flow model's defaults: the first flow solver of the registry, 20 steps.
+    assert default.metadata["sampler"] == SAMPLERS["flow"][0] == "euler"
+    assert default.metadata["steps"] == default.metadata["grasp_steps"] == 20
+    assert default.metadata["join"] == "inpaint"
+    cfg = GenerationConfig(sampler="flow", steps=3, **base)
+    short = pipe.generate(text, "glass_medium", 1, 0, cfg)[0]
+    assert (short.metadata["sampler"], short.metadata["steps"]) == ("euler", 3)
+    # The recorded settings reproduce the sample when passed back explicitly.
+    again = GenerationConfig(sampler=short.metadata["sampler"], steps=3, **base)
+    replay = pipe.generate(text, "glass_medium", 1, 0, again)[0]
+    np.testing.assert_array_equal(short.hands["right"].transl, replay.hands["right"].transl)
+    assert not np.array_equal(short.hands["right"].transl, default.hands["right"].transl)
+
+
 def test_cli_generate_writes_samples_and_leaves_no_partial_output(tiny_model, tmp_path) -> None:
     from hoisynth.cli import app
 
@@ -215,13 +249,13 @@ def test_grasp_reference_from_sequence_is_the_grasp_in_the_object_frame(tiny_dat
 
 
 def test_sampling_only_the_real_frames_gives_the_padded_windows_result(pipe, monkeypatch) -> None:
-    import hoisynth.pipeline as pipeline_mod
+    import hoisynth.pipeline.core as pipeline_core
 
     assert getattr(pipe.full.net, "padding_free", False)  # a DiT: attention masks the padding
     cfg = GenerationConfig(steps=4, num_frames=60, grasp_frames=20)
     text = "The person lifts the glass with their left hand."
     short = pipe.generate_features(text, "glass_medium", 2, 7, cfg)
-    monkeypatch.setattr(pipeline_mod, "_window", lambda stage, length, real: length)
+    monkeypatch.setattr(pipeline_core, "sampled_window", lambda stage, length, real: length)
     padded = pipe.generate_features(text, "glass_medium", 2, 7, cfg)
     torch.testing.assert_close(short.grasp, padded.grasp, rtol=0, atol=1e-4)
     torch.testing.assert_close(short.full, padded.full, rtol=0, atol=1e-4)

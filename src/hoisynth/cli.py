@@ -349,14 +349,14 @@ def _fast_path(pipe: Any, object_: str) -> dict[str, Any]:
     """Whether generating from ``object_`` used the shipped mesh, SDF grid and BPS code, and
     which mesh libraries the run imported (none on the fast path of a built-in object)."""
     from hoisynth.data.builtin_meshes import load_builtin_mesh, shipped_bps_code, shipped_sdf
-    from hoisynth.pipeline import _object_mesh, rest_on_table
+    from hoisynth.pipeline import placed_object
     from hoisynth.refine import RefineConfig, grid_padding
 
     libraries = sorted(
         m for m in ("trimesh", "igl", "scipy.spatial", "scipy.ndimage") if m in sys.modules
     )  # read before the checks below, which import nothing more for a built-in object
     builtin = load_builtin_mesh(object_) is not None
-    mesh = rest_on_table(_object_mesh(object_))
+    mesh = placed_object(object_)
     cfg = RefineConfig()
     return {
         "shipped_mesh": builtin,

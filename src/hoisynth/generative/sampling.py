@@ -222,12 +222,13 @@ def sample(
         like = torch.empty(0, device=device or "cpu", dtype=dtype)
         x = randn(shape, like, generator)
     evaluate = _Evaluator(net, cond, guidance_scale, bool(getattr(callback, "needs_grad", False)))
+    sampler, steps = resolve_sampler(process, sampler, steps)
     if isinstance(process, GaussianDiffusion):
         return _sample_diffusion(
             process,
             evaluate,
             x,
-            sampler or "ddpm",
+            sampler,
             steps,
             eta,
             timestep_spacing,
@@ -235,10 +236,38 @@ def sample(
             callback,
         )
     if isinstance(process, FlowMatching):
-        return _sample_flow(process, evaluate, x, sampler or "euler", steps, time_shift, callback)
-    raise GenerativeConfigError(
-        f"cannot sample from {type(process).__name__}; pass a GaussianDiffusion or FlowMatching"
-    )
+        return _sample_flow(process, evaluate, x, sampler, steps, time_shift, callback)
+    raise AssertionError("resolve_sampler accepts only diffusion and flow processes")
+
+
+#: Sampler names per process kind (``process.name``), the defaults first.
+SAMPLERS: dict[str, tuple[str, ...]] = {
+    GaussianDiffusion.name: DIFFUSION_SAMPLERS,
+    FlowMatching.name: SOLVERS,
+}
+
+
+def resolve_sampler(
+    process: GaussianDiffusion | FlowMatching, sampler: str | None = None, steps: int | None = None
+) -> tuple[str, int]:
+    """The sampler and number of steps :func:`sample` runs for ``process`` given ``sampler`` and
+    ``steps`` (None: the defaults, DDPM over all ``T`` steps / DDIM over ``min(50, T)`` for
+    diffusion, 50 Euler steps for flow); raises on a name the process has no sampler for."""
+    if not isinstance(process, GaussianDiffusion | FlowMatching):
+        raise GenerativeConfigError(
+            f"cannot sample from {type(process).__name__}; pass a GaussianDiffusion or FlowMatching"
+        )
+    names = SAMPLERS[process.name]
+    name = sampler or names[0]
+    if name not in names:
+        kind = "diffusion sampler" if isinstance(process, GaussianDiffusion) else "flow solver"
+        raise GenerativeConfigError(f"unknown {kind} {name!r}; use one of {names}")
+    if steps is None:
+        if isinstance(process, GaussianDiffusion):
+            steps = process.num_steps if name == "ddpm" else min(50, process.num_steps)
+        else:
+            steps = 50
+    return name, int(steps)
 
 
 def _diffusion_info(
