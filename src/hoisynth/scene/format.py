@@ -131,6 +131,24 @@ class SceneBox:
         }
 
 
+def _union_sdf_numpy(parts: list[SceneBox], p: np.ndarray, chunk: int = 65536) -> np.ndarray:
+    """min over parts of the box SDF, all parts at once (chunks of points bound the memory)."""
+    centre = np.stack([b.center for b in parts])  # (P, 3)
+    half = np.stack([b.half_size for b in parts])
+    cos = np.cos([b.yaw for b in parts])[:, None]
+    sin = np.sin([b.yaw for b in parts])[:, None]
+    flat = p.reshape(-1, 3)
+    out = np.empty(len(flat))
+    for i in range(0, len(flat), chunk):
+        d = flat[None, i : i + chunk] - centre[:, None]  # (P, M, 3)
+        q = np.stack([np.abs(cos * d[..., 0] + sin * d[..., 1]),
+                      np.abs(-sin * d[..., 0] + cos * d[..., 1]), np.abs(d[..., 2])], -1)  # fmt: skip
+        q -= half[:, None]
+        sd = np.sqrt((np.maximum(q, 0.0) ** 2).sum(-1)) + np.minimum(q.max(-1), 0.0)
+        out[i : i + chunk] = sd.min(0)
+    return out.reshape(p.shape[:-1])
+
+
 @dataclass
 class GoalRegion:
     """A named place for the object: its base centre must end inside ``center`` +- ``half_size``.
@@ -203,6 +221,8 @@ class Scene:
         parts = [p for p in self.parts if p.name not in exclude]
         if not parts:
             raise SceneError(f"excluding {list(exclude)} leaves no scene part")
+        if not torch.is_tensor(points):
+            return _union_sdf_numpy(parts, np.asarray(points, dtype=np.float64))
         out = parts[0].sdf(points)
         for part in parts[1:]:
             d = part.sdf(points)
