@@ -55,34 +55,49 @@ def test_fit_recovers_known_pose_from_clean_keypoints(hand) -> None:
     np.testing.assert_array_equal(quick[0].joints, quick[1].joints)
 
 
-def _approach(T: int = 60, stop: int = 30, fps: float = 20.0):  # noqa: ANN202
-    """Wrist: min-jerk approach ending at ``stop``, turning 40 deg in its last 0.5 s, a lift."""
+def _approach(T: int = 60, stop: int = 30, fps: float = 20.0, still: int = 4):  # noqa: ANN202
+    """A wrist that reaches (minimum jerk) and stops at frame ``stop``, stays still ``still``
+    frames while the fingers close, then lifts; it turns 40 deg about z on the way in. The tips'
+    distance to the object is what is left of the reach (plus 4 mm of contact)."""
     t = np.arange(T)
     u = np.clip(t / stop, 0, 1)
     s = 10 * u**3 - 15 * u**4 + 6 * u**5
-    lift = np.clip((t - stop) / (T - stop), 0, 1)
+    lift = np.clip((t - stop - still) / (T - stop - still), 0, 1)
     pos = np.stack(
         [0.3 * (1 - s), np.zeros(T), 0.1 + 0.2 * (10 * lift**3 - 15 * lift**4 + 6 * lift**5)], 1
     )
     turn = np.clip((t - (stop - 10)) / 10, 0, 1)
     rot = Rotation.from_rotvec(np.outer(np.radians(40) * turn, [0, 0, 1])).as_matrix()
-    return pos, rot, fps
+    tips = np.tile((0.004 + 0.3 * (1 - s))[:, None], (1, 5))
+    return pos, rot, fps, tips
 
 
 def test_grasp_detected_at_the_known_transition() -> None:
-    pos, rot, fps = _approach()
-    tips = np.where((np.arange(60) >= 24)[:, None], 0.004, 0.15) * np.ones((60, 5))
+    pos, rot, fps, tips = _approach()
     g = detect_grasp(pos, rot, tips, fps)
-    assert g is not None and abs(g - 30) <= 1
+    assert g is not None and abs(g - 30) <= 2, g  # the issue's +-2 frames
     from hoisynth.reconstruct.transitions import TransitionConfig
 
     strict = TransitionConfig(require_orientation=True)
     assert detect_grasp(pos, rot, tips, fps, strict) is not None
     assert detect_grasp(pos, np.tile(np.eye(3), (60, 1, 1)), tips, fps, strict) is None
+    # the paper's speed minimum alone lands later on the still phase
+    paper = detect_grasp(pos, rot, tips, fps, TransitionConfig(method="paper"))
+    assert paper is not None and paper > g
+
+
+def test_grasp_accepts_a_two_finger_pinch() -> None:
+    pos, rot, fps, tips = _approach()
+    tips[:, 2:] = 0.07  # only the thumb and index touch
+    g = detect_grasp(pos, rot, tips, fps)
+    assert g is not None and abs(g - 30) <= 2, g  # the issue's +-2 frames
+    from hoisynth.reconstruct.transitions import TransitionConfig
+
+    assert detect_grasp(pos, rot, tips, fps, TransitionConfig(method="paper")) is None
 
 
 def test_proximity_gate_rejects_a_sequence_without_grasp() -> None:
-    pos, rot, fps = _approach()
+    pos, rot, fps, _ = _approach()
     far = np.full((60, 5), 0.08)  # the hand pauses, but never near the object
     assert detect_grasp(pos, rot, far, fps) is None
     thumb_off = np.full((60, 5), 0.004)
@@ -106,12 +121,81 @@ def test_object_static_then_carried_rigidly() -> None:
     wr = Rotation.from_rotvec(np.outer(np.linspace(0, 1, T), [0, 1, 0])).as_matrix()
     wp = np.stack([np.linspace(0, 0.3, T), np.zeros(T), np.linspace(0.1, 0.4, T)], 1)
     r0, p0 = np.eye(3), np.array([0.05, 0.0, 0.0])
-    rot, pos = carry_object(r0, p0, T, [("right", 10, 20)], {"right": wr}, {"right": wp})
+    rot, pos = carry_object(
+        r0, p0, T, [("right", 10, 20)], {"right": wr}, {"right": wp}, mode="wrist"
+    )
     np.testing.assert_allclose(pos[:10], np.tile(p0, (10, 1)))
     np.testing.assert_allclose(rot[:10], np.tile(r0, (10, 1, 1)))
     rel = [wr[t].T @ (pos[t] - wp[t]) for t in range(10, 21)]
     np.testing.assert_allclose(rel, np.tile(rel[0], (11, 1)), atol=1e-12)
     np.testing.assert_allclose(pos[21:], np.tile(pos[20], (T - 21, 1)))
+
+
+def _moving_hands(T: int, seed: int = 0):  # noqa: ANN202
+    """Two hands' (T, 21, 3) keypoints moved by one known rigid motion (R_t, d_t) per frame."""
+    rng = np.random.default_rng(seed)
+    base = {s: rng.normal(0, 0.04, (21, 3)) + off for s, off in
+            (("right", [0.1, 0, 0.1]), ("left", [-0.1, 0, 0.1]))}  # fmt: skip
+    rots = Rotation.from_rotvec(np.outer(np.linspace(0, 1.2, T), [0.3, 1.0, 0.2])).as_matrix()
+    shifts = np.stack([np.linspace(0, 0.2, T), np.sin(np.linspace(0, 2, T)) * 0.1,
+                       np.linspace(0, 0.3, T)], 1)  # fmt: skip
+    kp = {s: np.einsum("tij,kj->tki", rots, b) + shifts[:, None] for s, b in base.items()}
+    return kp, rots, shifts
+
+
+def test_object_carried_by_both_hands_follows_their_common_motion() -> None:
+    T = 40
+    kp, rots, shifts = _moving_hands(T)
+    r0, p0 = Rotation.from_rotvec([0, 0, 0.4]).as_matrix(), np.array([0.0, 0.02, 0.05])
+    wr = {s: np.tile(np.eye(3), (T, 1, 1)) for s in kp}  # not used by the keypoint carry
+    wp = {s: k[:, 0] for s, k in kp.items()}
+    holds = [("right", 10, 30), ("left", 10, 30)]
+    rot, pos = carry_object(r0, p0, T, holds, wr, wp, keypoints=kp)
+    # the motion from frame 10 to t, applied to the object's pose at 10 (= the rest pose)
+    for t in (10, 17, 30):
+        m = rots[t] @ rots[10].T
+        np.testing.assert_allclose(rot[t], m @ r0, atol=1e-9)
+        np.testing.assert_allclose(pos[t], m @ (p0 - shifts[10]) + shifts[t], atol=1e-9)
+    np.testing.assert_allclose(pos[:10], np.tile(p0, (10, 1)), atol=1e-12)
+    np.testing.assert_allclose(pos[31:], np.tile(pos[30], (T - 31, 1)), atol=1e-12)
+    # noisy keypoints: both hands together carry it more accurately than either wrist frame
+    rng = np.random.default_rng(1)
+    noisy = {s: k + rng.normal(0, 0.01, k.shape) for s, k in kp.items()}
+    both = carry_object(r0, p0, T, holds, wr, wp, keypoints=noisy)[1]
+    one = carry_object(r0, p0, T, [("right", 10, 30)], wr, wp, keypoints={
+        "right": noisy["right"][:, :3]})[1]  # fmt: skip
+    err = lambda q: np.linalg.norm(q[10:31] - pos[10:31], axis=1).mean()  # noqa: E731
+    assert err(both) < err(one)
+
+
+def test_handover_switches_the_holder_at_the_second_grasp() -> None:
+    T = 50
+    kp, rots, shifts = _moving_hands(T)
+    # the giver (right) stops moving after its release at 30; the receiver carries on
+    kp["right"][31:] = kp["right"][30]
+    wr = {s: np.tile(np.eye(3), (T, 1, 1)) for s in kp}
+    wp = {s: k[:, 0] for s, k in kp.items()}
+    r0, p0 = np.eye(3), np.array([0.0, 0.0, 0.05])
+    holds = [("right", 5, 30), ("left", 25, None)]
+    rot, pos = carry_object(r0, p0, T, holds, wr, wp, keypoints=kp)
+    for t in (20, 28, 45):  # one rigid motion for both hands: the object follows it throughout
+        m = rots[t] @ rots[5].T
+        np.testing.assert_allclose(pos[t], m @ (p0 - shifts[5]) + shifts[t], atol=1e-9)
+    from hoisynth.reconstruct.carry import hold_segments
+
+    assert [s[2] for s in hold_segments(T, holds)] == [("right",), ("left", "right"), ("left",)]
+
+
+def test_release_without_visible_opening_at_the_last_supported_stop() -> None:
+    T, fps = 80, 20.0
+    pos = np.zeros((T, 3))
+    pos[50:, 0] = np.linspace(0, 0.3, T - 50) ** 1.5  # leaves after frame 50, fingers unchanged
+    closed = np.full((T, 5), 0.003)
+    supported = np.zeros(T, bool)
+    supported[40:51] = True  # the carried object stands on the table from 40 to 50
+    r = detect_release(pos, closed, grasp=10, fps=fps, supported=supported)
+    assert r is not None and abs(r - 50) <= 2, r
+    assert detect_release(pos, closed, grasp=10, fps=fps) is None  # no support cue: held on
 
 
 def test_alignment_reduces_penetration(hand) -> None:

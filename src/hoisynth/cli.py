@@ -181,15 +181,27 @@ def bench_reconstruct(
         "0,5,10,20"
     ),
     seed: Annotated[int, typer.Option(help="Noise seed (same seed, same figures).")] = 0,
+    method: Annotated[str, typer.Option(help="contact (default) or paper (the earlier rule).")] = (
+        "contact"
+    ),
 ) -> None:
     """Reconstruct noisy tracks of ground-truth sequences: MPJPE, transitions, object, contact."""
-    from hoisynth.reconstruct.bench import format_table, load_sequences, run_reconstruct_benchmark
+    from hoisynth.reconstruct.bench import (
+        baseline_config,
+        format_table,
+        load_sequences,
+        run_reconstruct_benchmark,
+    )
+    from hoisynth.reconstruct.pipeline import ReconstructConfig
 
+    if method not in ("contact", "paper"):
+        raise HoisynthError(f"--method {method!r} is unknown; use contact or paper")
     levels = [float(x) for x in noise.split(",") if x.strip()]
     seqs = load_sequences(data, num)
     if not seqs:
         raise HoisynthError(f"--data {data} holds no sequences; run hoisynth data synth first")
-    typer.echo(format_table(run_reconstruct_benchmark(seqs, levels, seed=seed)))
+    config = baseline_config() if method == "paper" else ReconstructConfig()
+    typer.echo(format_table(run_reconstruct_benchmark(seqs, levels, seed=seed, config=config)))
 
 
 @bench_app.command("sampling")

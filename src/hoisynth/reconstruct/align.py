@@ -1,11 +1,15 @@
 """Hand-object alignment at the grasp frame (FlowHOI Supp. C, Eq. S1) on the differentiable SDF.
 
-Hypotheses at grasp completion: (i) the thumb and at least two more fingertip pads touch the
-object surface, (ii) no deep penetration. Steps:
+Hypotheses at grasp completion: (i) fingertip pads touch the object surface, (ii) no deep
+penetration. The paper asks for at least three pads including the thumb (``paper_contacts``);
+hoisynth's default asks for any two (``min_contacts``): of 38 ground-truth synthetic grasps
+(19 sequences, unseen objects), 58 % have the thumb and two more pads within 1 cm, 97 % have
+two pads (precision grasps touch with thumb and index; the thumb of many power grasps sits
+2-5 cm off). Steps:
 
-1. An object translation offset ``dp`` (world, metres) minimising the fingerpad-to-surface
-   distance (thumb + the two nearest other pads) plus penetration of all hand vertices, with a
-   small penalty on ``|dp|``.
+1. An object translation offset ``dp`` (world, metres) minimising the distance of the pads to the
+   surface (the ``min_contacts`` nearest; the paper: thumb + two nearest others) plus
+   penetration of all hand vertices, with a small penalty on ``|dp|``.
 2. If the hypotheses still fail: ``dp`` and a 24-D PCA pose correction ``dtheta`` per grasping
    hand, minimising L_dist + lambda_pen L_pen + lambda_reg L_reg (L_reg: ``|dtheta|^2`` and
    ``|dp|^2``, deviation from the fitted pose).
@@ -24,7 +28,7 @@ import torch
 from hoisynth.geometry.sdf_grid import SDFGrid
 from hoisynth.hands.base import HandModel
 
-__all__ = ["AlignConfig", "AlignResult", "align_grasp", "contact_ok"]
+__all__ = ["AlignConfig", "AlignResult", "align_grasp", "contact_ok", "merge_alignments"]
 
 
 @dataclass(frozen=True)
@@ -40,6 +44,8 @@ class AlignConfig:
     contact_distance: float = 0.01
     deep_penetration: float = 0.005
     max_offset: float = 0.05
+    min_contacts: int = 2
+    paper_contacts: bool = False
 
 
 @dataclass
@@ -48,14 +54,17 @@ class AlignResult:
 
     Attributes:
         offset: (3,) object translation offset in the world.
+        offsets: side -> (3,) that hand's own offset, when each hand was aligned on its own
+            (:func:`merge_alignments`; then the hand moves by -offset instead of the object).
         pose_correction: side -> (45,) axis-angle added to the hand's fitted pose.
         tips_before, tips_after: side -> (5,) signed tip-pad distances (thumb..pinky).
         penetration_before, penetration_after: deepest hand-vertex penetration (m, >= 0).
-        hypotheses_met: contact (thumb + 2) and no deep penetration after the alignment.
+        hypotheses_met: contact (``min_contacts`` pads) and no deep penetration after it.
     """
 
     offset: np.ndarray
     pose_correction: dict[str, np.ndarray] = field(default_factory=dict)
+    offsets: dict[str, np.ndarray] = field(default_factory=dict)
     tips_before: dict[str, np.ndarray] = field(default_factory=dict)
     tips_after: dict[str, np.ndarray] = field(default_factory=dict)
     penetration_before: float = 0.0
@@ -63,16 +72,26 @@ class AlignResult:
     hypotheses_met: bool = False
 
 
-def contact_ok(tips: np.ndarray, distance: float) -> bool:
-    """Thumb and at least two other tips of (5,) signed distances within ``distance``."""
+def contact_ok(
+    tips: np.ndarray, distance: float, min_contacts: int = 2, paper: bool = False
+) -> bool:
+    """At least ``min_contacts`` tips of (5,) signed distances within ``distance`` (``paper``:
+    the thumb and at least two other tips)."""
     near = np.abs(tips) <= distance
-    return bool(near[0] and near[1:].sum() >= 2)
+    if paper:
+        return bool(near[0] and near[1:].sum() >= 2)
+    return bool(near.sum() >= min_contacts)
 
 
-def _pad_distance(sd_tips: torch.Tensor) -> torch.Tensor:
-    """Thumb + the two nearest other pads: mean absolute distance."""
-    others = torch.sort(sd_tips[1:].abs())[0][:2]
-    return (sd_tips[0].abs() + others.sum()) / 3.0
+def _pad_distance(
+    sd_tips: torch.Tensor, min_contacts: int = 2, paper: bool = False
+) -> torch.Tensor:
+    """Mean absolute distance of the ``min_contacts`` nearest pads (``paper``: thumb + the two
+    nearest other pads)."""
+    if paper:
+        others = torch.sort(sd_tips[1:].abs())[0][:2]
+        return (sd_tips[0].abs() + others.sum()) / 3.0
+    return torch.sort(sd_tips.abs())[0][:min_contacts].mean()
 
 
 def align_grasp(
@@ -115,7 +134,8 @@ def align_grasp(
     def losses(dp: torch.Tensor, dthetas: dict[str, torch.Tensor]) -> torch.Tensor:
         total = config.w_reg_offset * (dp * dp).sum()
         for s, sd in distances(dp, dthetas).items():
-            total = total + _pad_distance(sd[tips[s]]) + config.w_pen * torch.relu(-sd).sum()
+            pads = _pad_distance(sd[tips[s]], config.min_contacts, config.paper_contacts)
+            total = total + pads + config.w_pen * torch.relu(-sd).sum()
             total = total + config.w_reg_pose * (dthetas[s] * dthetas[s]).sum()
         return total
 
@@ -144,7 +164,10 @@ def align_grasp(
                     dp.mul_(config.max_offset / n)
 
     def met(tip_d: dict, pen: float) -> bool:
-        ok = all(contact_ok(v, config.contact_distance) for v in tip_d.values())
+        ok = all(
+            contact_ok(v, config.contact_distance, config.min_contacts, config.paper_contacts)
+            for v in tip_d.values()
+        )
         return ok and pen <= config.deep_penetration
 
     run([{"params": [dp], "lr": config.lr}], zero)
@@ -160,3 +183,18 @@ def align_grasp(
     result.tips_after, result.penetration_after = tip_d, pen
     result.hypotheses_met = met(tip_d, pen)
     return result
+
+
+def merge_alignments(results: dict[str, AlignResult]) -> AlignResult:
+    """One result from per-hand alignments (side -> result of that hand alone): each hand keeps
+    its own offset (``offsets``); ``offset`` is their mean."""
+    merged = AlignResult(offset=np.mean([r.offset for r in results.values()], axis=0))
+    for side, r in results.items():
+        merged.offsets[side] = r.offset
+        merged.pose_correction.update(r.pose_correction)
+        merged.tips_before.update(r.tips_before)
+        merged.tips_after.update(r.tips_after)
+    merged.penetration_before = max(r.penetration_before for r in results.values())
+    merged.penetration_after = max(r.penetration_after for r in results.values())
+    merged.hypotheses_met = all(r.hypotheses_met for r in results.values())
+    return merged

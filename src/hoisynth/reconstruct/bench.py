@@ -2,9 +2,15 @@
 
 Tracks are made from ground-truth keypoints plus seeded Gaussian noise (``noise_mm`` standard
 deviation per axis, independent per keypoint and frame); only the object's initial pose is
-given. Figures per noise level: MPJPE (world and root-relative), grasp and release frame error
-(fraction within +-2 frames), object position error while held, penetration and contact after
-alignment (:func:`hoisynth.data.stats.sequence_quality`), acceptance.
+given. Figures per noise level: MPJPE (world and root-relative) of the hand fit and of the
+output sequence (after alignment), grasp and release frame error (fraction of ground-truth
+holds within +-2 frames), object position error while held (ground-truth held frames), penetration
+and contact after alignment (:func:`hoisynth.data.stats.sequence_quality`), acceptance.
+
+:func:`baseline_config` is the rule before issue 17's second round (the paper's transition rule
+with the thumb-and-two-tips gate, the object carried in the newest holder's wrist frame, the
+alignment offset on the object, the paper's contact hypotheses): ``hoisynth bench reconstruct
+--method paper`` measures it on the same tracks.
 """
 
 from __future__ import annotations
@@ -19,7 +25,26 @@ from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.reconstruct.pipeline import ReconstructConfig, reconstruct
 from hoisynth.reconstruct.tracks import HandKeypoints, TrackSequence
 
-__all__ = ["BenchRow", "format_table", "run_reconstruct_benchmark", "tracks_from_sequence"]
+__all__ = [
+    "BenchRow",
+    "baseline_config",
+    "format_table",
+    "run_reconstruct_benchmark",
+    "tracks_from_sequence",
+]
+
+
+def baseline_config() -> ReconstructConfig:
+    """The earlier settings (see the module docstring), for before/after figures."""
+    from hoisynth.reconstruct.align import AlignConfig
+    from hoisynth.reconstruct.transitions import TransitionConfig
+
+    return ReconstructConfig(
+        transitions=TransitionConfig(method="paper"),
+        align=AlignConfig(paper_contacts=True),
+        align_moves="object",
+        carry="wrist",
+    )
 
 
 def tracks_from_sequence(seq: HOISequence, hand, noise_m: float, seed: int) -> TrackSequence:  # noqa: ANN001
@@ -49,6 +74,7 @@ class BenchRow:
     accepted: int
     mpjpe: float
     mpjpe_root: float
+    mpjpe_out: float
     grasp_within2: float
     release_within2: float
     grasp_err: float
@@ -67,6 +93,8 @@ def run_reconstruct_benchmark(
     """Reconstruct every sequence at every noise level."""
     import time
 
+    from tqdm import tqdm
+
     from hoisynth import hands
     from hoisynth.data.stats import sequence_quality
     from hoisynth.geometry.sdf_grid import SDFGrid
@@ -80,9 +108,10 @@ def run_reconstruct_benchmark(
         gt_q = sequence_quality(seq, hand, stride=2, sdf=sdf)
         prepared.append((seq, mesh, sdf, gt_q))
     for k, noise in enumerate(noise_mm):
-        e_w, e_r, g_err, r_err, o_err, pen, cont, gpen = ([] for _ in range(8))
+        e_w, e_r, e_o, g_err, r_err, o_err, pen, cont, gpen = ([] for _ in range(9))
         accepted, t0 = 0, time.perf_counter()
-        for i, (seq, mesh, sdf, gt_q) in enumerate(prepared):
+        bar = tqdm(prepared, desc=f"reconstruct {noise:g} mm", unit="seq", leave=False)
+        for i, (seq, mesh, sdf, gt_q) in enumerate(bar):
             tracks = tracks_from_sequence(seq, hand, noise / 1000.0, seed + 1000 * k + i)
             rec = reconstruct(tracks, mesh, hand, config, sdf=sdf.double())
             accepted += int(rec.accepted)
@@ -103,6 +132,11 @@ def run_reconstruct_benchmark(
                 g_err.append(abs(g - a))
                 r_err.append(abs((seq.num_frames - 1 if r is None else r) - b))
             if rec.sequence is not None:
+                out = rec.sequence.hand_outputs(hand, keypoints_only=True)
+                for s in rec.fits:
+                    j = gt[s].joints.detach().double().numpy()
+                    e_o.append(np.linalg.norm(out[s].joints.detach().double().numpy() - j,
+                                              axis=-1).mean())  # fmt: skip
                 held = sorted({t for a, b in gt_holds.values() for t in range(a, b + 1)})
                 if held:
                     d = (
@@ -119,6 +153,7 @@ def run_reconstruct_benchmark(
         rows.append(BenchRow(
             noise_mm=noise, sequences=len(prepared), accepted=accepted,
             mpjpe=float(np.mean(e_w)) * 1000, mpjpe_root=float(np.mean(e_r)) * 1000,
+            mpjpe_out=float(np.mean(e_o)) * 1000 if e_o else float("nan"),
             grasp_within2=float((g_arr <= 2).mean()), release_within2=float((r_arr <= 2).mean()),
             grasp_err=float(np.median(g_arr)), release_err=float(np.median(r_arr)),
             object_err_held_cm=float(np.mean(o_err)) * 100 if o_err else float("nan"),
@@ -132,13 +167,14 @@ def run_reconstruct_benchmark(
 
 def format_table(rows: list[BenchRow]) -> str:
     """A markdown table of the rows."""
-    head = ("| noise (mm) | accepted | MPJPE world (mm) | MPJPE root-rel. (mm) | grasp +-2 | "
-            "release +-2 | grasp / release median err (frames) | object err held (cm) | "
-            "penetration (mm; GT) | contact while held | s/seq |")  # fmt: skip
-    lines = [head, "|" + " --- |" * 11]
+    head = ("| noise (mm) | accepted | MPJPE world (mm) | MPJPE root-rel. (mm) | MPJPE output (mm) "
+            "| grasp +-2 | release +-2 | grasp / release median err (frames) | object err held (cm) "
+            "| penetration (mm; GT) | contact while held | s/seq |")  # fmt: skip
+    lines = [head, "|" + " --- |" * 12]
     for r in rows:
         lines.append(
             f"| {r.noise_mm:g} | {r.accepted}/{r.sequences} | {r.mpjpe:.1f} | {r.mpjpe_root:.1f} | "
+            f"{r.mpjpe_out:.1f} | "
             f"{r.grasp_within2:.0%} | {r.release_within2:.0%} | {r.grasp_err:g} / {r.release_err:g} "
             f"| {r.object_err_held_cm:.2f} | {r.penetration_mm:.2f} ({r.gt_penetration_mm:.2f}) | "
             f"{r.contact_held:.0%} | {r.seconds_per_seq:.1f} |"

@@ -15,10 +15,11 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from hoisynth.data.sequence import HandTrack, HOISequence
+from hoisynth.errors import HoisynthError
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.geometry.sdf_grid import SDFGrid
 from hoisynth.hands.base import HandModel
-from hoisynth.reconstruct.align import AlignConfig, AlignResult, align_grasp
+from hoisynth.reconstruct.align import AlignConfig, AlignResult, align_grasp, merge_alignments
 from hoisynth.reconstruct.carry import Hold, carry_object
 from hoisynth.reconstruct.fit import FitConfig, HandFit, fit_hand
 from hoisynth.reconstruct.tracks import TrackSequence
@@ -53,15 +54,36 @@ class FilterConfig:
 
 @dataclass(frozen=True)
 class ReconstructConfig:
-    """All settings of :func:`reconstruct`."""
+    """All settings of :func:`reconstruct`.
+
+    Attributes:
+        align_moves: where the alignment's offset goes: ``"hands"`` (default: the grasping
+            hands move by -offset over the hold, ramped in and out like the pose correction,
+            and the object keeps the pose the tracks give) or ``"object"`` (the paper: the
+            object's whole trajectory moves by the offset).
+        carry: ``"keypoints"`` or ``"wrist"`` (:func:`~hoisynth.reconstruct.carry.carry_object`).
+        support_tolerance: the carried object rests on the table when its lowest point is
+            within this of where it was at the start (metres; for releases without a visible
+            opening, :func:`~hoisynth.reconstruct.transitions.detect_release`).
+    """
 
     fit: FitConfig = FitConfig()
     transitions: TransitionConfig = TransitionConfig()
     align: AlignConfig = AlignConfig()
     filters: FilterConfig = FilterConfig()
     align_enabled: bool = True
+    align_moves: str = "hands"
+    carry: str = "keypoints"
     sdf_resolution: int = 48
     pose_ramp_s: float = 0.5
+    support_tolerance: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.align_moves not in ("hands", "object"):
+            raise HoisynthError(
+                f"align_moves is {self.align_moves!r}; use 'hands' (keep the given object pose) "
+                "or 'object' (the paper's object offset)"
+            )
 
 
 @dataclass
@@ -110,6 +132,12 @@ def _held_trajectory(rot0: np.ndarray, pos0: np.ndarray, wr: np.ndarray, wp: np.
     rel_r = wr[g].T @ rot0
     rel_p = wr[g].T @ (pos0 - wp[g])
     return wr @ rel_r, wp + np.einsum("tij,j->ti", wr, rel_p)
+
+
+def _lowest_points(mesh: ObjectMesh, count: int = 256) -> np.ndarray:
+    """Up to ``count`` vertices of the mesh (an even subsample): enough for its lowest point."""
+    v = np.asarray(mesh.vertices, np.float64)
+    return v[:: max(1, len(v) // count)]
 
 
 def _ramp(T: int, start: int, end: int, width: int) -> np.ndarray:
@@ -177,8 +205,8 @@ def reconstruct(
     }
     found = {s: g for s, g in grasps.items() if g is not None}
     if not found:
-        return reject("no grasp found (no wrist-speed minimum with the thumb and two more "
-                      "fingertips near the object)", fits=fits)  # fmt: skip
+        return reject("no grasp found (no wrist-speed minimum with two fingertips and the thumb "
+                      "near the object)", fits=fits)  # fmt: skip
     g0 = min(found.values())
     first = [s for s, g in found.items() if g - g0 <= tc.window_s * fps / 2]
     for s in first:
@@ -187,21 +215,36 @@ def reconstruct(
     if config.align_enabled:
         poses = {s: (fits[s].global_orient[g0], fits[s].hand_pose[g0], fits[s].transl[g0],
                      fits[s].scale) for s in first}  # fmt: skip
-        alignment = align_grasp(hand, sdf, obj_r[g0], obj_p[g0], poses, config.align)
-        obj_p = obj_p + alignment.offset
-        pos0 = pos0 + alignment.offset
+        if config.align_moves == "object":  # the paper: one object offset for all hands
+            alignment = align_grasp(hand, sdf, obj_r[g0], obj_p[g0], poses, config.align)
+            obj_p = obj_p + alignment.offset
+            pos0 = pos0 + alignment.offset
+        else:  # each grasping hand moves onto the object on its own
+            alignment = merge_alignments({
+                s: align_grasp(hand, sdf, obj_r[g0], obj_p[g0], {s: poses[s]}, config.align)
+                for s in poses})  # fmt: skip
     # 2. releases of the first graspers; then later grasps (handover) on the carried object
     holds: list[Hold] = []
-    for s in first:
-        held_r, held_p = _held_trajectory(obj_r[g0], obj_p[g0], wr[s], wp[s], g0)
+    low = _lowest_points(mesh)
+    rest_bottom = float((low @ rot0.T + pos0)[:, 2].min())
+
+    def release(s: str, g: int, other_from: int | None = None) -> int | None:
+        """Release of hand s grasping at g; ``other_from``: another hand holds it from then."""
         if given:
             held_r, held_p = obj_r, obj_p
-        rel = detect_release(
-            wp[s], _tip_distances(sdf, fits[s].joints, held_r, held_p), g0, fps, tc
-        )
-        holds.append((s, g0, rel))
+        else:
+            held_r, held_p = _held_trajectory(obj_r[g], obj_p[g], wr[s], wp[s], g)
+        bottom = (np.einsum("tij,vj->tvi", held_r, low) + held_p[:, None])[..., 2].min(1)
+        supported = np.abs(bottom - rest_bottom) <= config.support_tolerance
+        if other_from is not None:
+            supported[other_from:] = True
+        tips = _tip_distances(sdf, fits[s].joints, held_r, held_p)
+        return detect_release(wp[s], tips, g, fps, tc, supported=supported)
+
+    holds: list[Hold] = [(s, g0, release(s, g0)) for s in first]
+    joints = {s: f.joints for s, f in fits.items()}
     if not given:
-        obj_r, obj_p = carry_object(rot0, pos0, T, holds, wr, wp)
+        obj_r, obj_p = carry_object(rot0, pos0, T, holds, wr, wp, joints, config.carry)
     for s in fits:
         if s in first:
             continue
@@ -209,28 +252,29 @@ def reconstruct(
                          tc, start=g0 + 1)  # fmt: skip
         if g is None:
             continue
-        held_r, held_p = (obj_r, obj_p) if given else _held_trajectory(
-            obj_r[g], obj_p[g], wr[s], wp[s], g)  # fmt: skip
-        holds.append((s, g, detect_release(wp[s], _tip_distances(sdf, fits[s].joints, held_r,
-                                                                  held_p), g, fps, tc)))  # fmt: skip
+        # a handover: a giver that never visibly opened lets go once the receiver holds it
+        holds = [(h, a, release(h, a, other_from=g) if b is None else b) for h, a, b in holds]
+        holds.append((s, g, release(s, g)))
         if not given:
-            obj_r, obj_p = carry_object(rot0, pos0, T, holds, wr, wp)
+            obj_r, obj_p = carry_object(rot0, pos0, T, holds, wr, wp, joints, config.carry)
     # 3. the aligned hand poses, the sequence
     hands: dict[str, HandTrack] = {}
     ramp = max(1, int(round(config.pose_ramp_s * fps)))
     for s, f in fits.items():
-        pose = f.hand_pose.copy()
+        pose, transl = f.hand_pose.copy(), f.transl.copy()
         if alignment is not None and s in alignment.pose_correction:
             hold = next(h for h in holds if h[0] == s)
             w = _ramp(T, hold[1], T - 1 if hold[2] is None else hold[2], ramp)
             pose = pose + w[:, None] * alignment.pose_correction[s][None]
+            if config.align_moves == "hands":
+                transl = transl - w[:, None] * alignment.offsets[s][None]
             if hand.has_joint_limits(s):
                 pose = (
                     hand.clamp_to_limits(torch.as_tensor(pose, dtype=hand.dtype), s)
                     .double()
                     .numpy()
                 )
-        hands[s] = HandTrack(global_orient=f.global_orient, hand_pose=pose, transl=f.transl,
+        hands[s] = HandTrack(global_orient=f.global_orient, hand_pose=pose, transl=transl,
                              scale=f.scale)  # fmt: skip
     for s in ("right", "left"):
         hands.setdefault(s, HandTrack.absent(T))
@@ -260,8 +304,8 @@ def reconstruct(
         info["contact_met"] = bool(alignment.hypotheses_met)
         info["align_offset_mm"] = round(float(np.linalg.norm(alignment.offset)) * 1000, 2)
         if flt.require_contact and not alignment.hypotheses_met:
-            return _rejected(out, "contact hypotheses not met at the grasp (thumb and two more "
-                             "fingertips on the surface, no deep penetration)")  # fmt: skip
+            return _rejected(out, "contact hypotheses not met at the grasp (fingertip pads on "
+                             "the surface, no deep penetration)")  # fmt: skip
     depth = _hold_penetration(seq, hand, sdf, holds)
     info["max_penetration_mm"] = round(depth * 1000, 2)
     if depth > flt.max_penetration:
