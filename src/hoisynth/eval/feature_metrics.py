@@ -29,8 +29,25 @@ Metrics (definition; our reading in brackets):
 Repetitions (:func:`feature_metrics`): DIV, MM and KID depend on the random pairs/subsets; they
 are computed ``repetitions`` times with independent seeds and reported as mean and standard
 deviation (``ddof=0``) over the repetitions, as Guo et al. repeat their evaluation. FID and AR are
-deterministic functions of the features, so they are reported with std 0 (no bootstrap: the
-spread over repeated *generations* is the caller's outer loop).
+deterministic functions of the features, so they are reported with std 0 (the spread over
+repeated *generations* is the caller's outer loop).
+
+Trust in the numbers (issue 18):
+
+- ``effective_dimension``: the number of principal components (eigenvalues of the feature
+  covariance, largest first) that hold ``share`` (99 %) of the total variance. An embedding that
+  only encodes the class has about C - 1 of them.
+- ``class_matched_indices``: a reference subset with the same class mix as the evaluated items
+  (for each class, ``round(n_c / N * K)`` reference motions of that class drawn without
+  replacement, K as large as the scarcest class allows), so FID compares motions within classes
+  instead of measuring the class mix.
+- ``bootstrap_fid_kid``: percentile 95 % intervals of FID and KID over ``num`` bootstrap
+  resamples of **both** sets (items and reference drawn with replacement). KID on a resample is
+  the unbiased MMD^2 over all pairs of the resample with the pairs of two copies of the same
+  original sample left out (so duplicates do not bias it).
+- ``fid_difference_interval``: paired bootstrap interval of ``FID(a) - FID(b)`` for two rows
+  evaluated on the same items (the same resampled item indices for both): a difference is
+  significant at 95 % when the interval excludes 0.
 """
 
 from __future__ import annotations
@@ -45,10 +62,15 @@ from scipy import linalg
 from hoisynth.errors import EvaluationError
 
 __all__ = [
+    "BootstrapInterval",
     "FeatureMetrics",
     "MetricEstimate",
+    "bootstrap_fid_kid",
+    "class_matched_indices",
     "diversity",
+    "effective_dimension",
     "feature_metrics",
+    "fid_difference_interval",
     "fid",
     "frechet_distance",
     "kid",
@@ -403,3 +425,128 @@ def feature_metrics(
         num_reference=int(ref.shape[0]),
         repetitions=int(repetitions),
     )
+
+
+# ---------------------------------------------------------------------------- trust (issue 18)
+def effective_dimension(feats: np.ndarray, share: float = 0.99) -> int:
+    """Number of covariance eigenvalues (largest first) holding ``share`` of the variance."""
+    x = _features(feats, "feats", 2)
+    if not 0 < share <= 1:
+        raise EvaluationError(f"share must be in (0, 1], got {share!r}")
+    eig = np.clip(np.linalg.eigvalsh(np.atleast_2d(np.cov(x, rowvar=False)))[::-1], 0, None)
+    total = eig.sum()
+    if total <= 0:
+        return 0
+    return int(np.searchsorted(np.cumsum(eig) / total, share - 1e-12) + 1)
+
+
+def class_matched_indices(
+    ref_labels: np.ndarray, item_labels: np.ndarray, seed: int = 0
+) -> np.ndarray:
+    """Indices of a reference subset with the items' class mix (module docstring).
+
+    Raises:
+        EvaluationError: an item class has no reference motion.
+    """
+    ref = np.asarray(ref_labels)
+    items = np.asarray(item_labels)
+    if ref.ndim != 1 or items.ndim != 1 or items.size == 0:
+        raise EvaluationError("ref_labels and item_labels must be non-empty 1-D label arrays")
+    classes, counts = np.unique(items, return_counts=True)
+    available = np.array([(ref == c).sum() for c in classes])
+    if (available == 0).any():
+        missing = [str(c) for c, a in zip(classes, available, strict=True) if a == 0]
+        raise EvaluationError(
+            f"the reference has no motion of class {', '.join(missing)}; use a reference split "
+            "with every evaluated action"
+        )
+    share = counts / counts.sum()
+    k = float(np.min(available / share))  # the largest reference size without replacement
+    rng = np.random.default_rng(seed)
+    out = []
+    for c, s, a in zip(classes, share, available, strict=True):
+        m = int(min(a, max(1, round(s * k))))
+        out.append(rng.choice(np.flatnonzero(ref == c), m, replace=False))
+    return np.sort(np.concatenate(out))
+
+
+@dataclass(frozen=True)
+class BootstrapInterval:
+    """A point estimate and its percentile bootstrap interval."""
+
+    value: float
+    low: float
+    high: float
+
+
+def _kid_bootstrap(kxx: np.ndarray, kyy: np.ndarray, kxy: np.ndarray, ia, ib) -> float:  # noqa: ANN001
+    """Unbiased MMD^2 of resamples ``ia`` / ``ib`` with pairs of equal originals left out."""
+    sx = kxx[np.ix_(ia, ia)]
+    sy = kyy[np.ix_(ib, ib)]
+    vx = ia[:, None] != ia[None, :]
+    vy = ib[:, None] != ib[None, :]
+    return float(
+        (sx * vx).sum() / max(vx.sum(), 1) + (sy * vy).sum() / max(vy.sum(), 1)
+        - 2 * kxy[np.ix_(ia, ib)].mean()
+    )  # fmt: skip
+
+
+def bootstrap_fid_kid(
+    gen: np.ndarray,
+    ref: np.ndarray,
+    num: int = 200,
+    seed: int = 0,
+    kid_standardize: bool = True,
+) -> tuple[BootstrapInterval, BootstrapInterval]:
+    """FID and KID (all-pairs unbiased MMD^2) with percentile 95 % bootstrap intervals."""
+    a = _features(gen, "gen", 2)
+    b = _features(ref, "ref", 2)
+    _same_dim(a, b, "gen and ref")
+    num = _positive_int(num, "num")
+    scale = b.std(axis=0) if kid_standardize else np.ones(b.shape[1])
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    ak, bk = a / scale, b / scale
+    kxx, kyy, kxy = polynomial_kernel(ak, ak), polynomial_kernel(bk, bk), polynomial_kernel(ak, bk)
+    ia0, ib0 = np.arange(len(a)), np.arange(len(b))
+    fid0, kid0 = fid(a, b), _kid_bootstrap(kxx, kyy, kxy, ia0, ib0)
+    rng = np.random.default_rng(seed)
+    fids, kids = np.empty(num), np.empty(num)
+    for i in range(num):
+        ia = rng.integers(len(a), size=len(a))
+        ib = rng.integers(len(b), size=len(b))
+        fids[i] = fid(a[ia], b[ib])
+        kids[i] = _kid_bootstrap(kxx, kyy, kxy, ia, ib)
+    lo, hi = np.percentile(fids, [2.5, 97.5])
+    klo, khi = np.percentile(kids, [2.5, 97.5])
+    return BootstrapInterval(fid0, float(lo), float(hi)), BootstrapInterval(
+        kid0, float(klo), float(khi)
+    )
+
+
+def fid_difference_interval(
+    gen_a: np.ndarray, gen_b: np.ndarray, ref: np.ndarray, num: int = 200, seed: int = 0
+) -> BootstrapInterval:
+    """``FID(a, ref) - FID(b, ref)`` with a paired percentile 95 % bootstrap interval.
+
+    Row i of ``gen_a`` and ``gen_b`` are two methods' motions for the same item; each resample
+    draws the same item indices for both and one reference resample shared by both.
+    """
+    a = _features(gen_a, "gen_a", 2)
+    b = _features(gen_b, "gen_b", 2)
+    r = _features(ref, "ref", 2)
+    _same_dim(a, r, "gen_a and ref")
+    _same_dim(b, r, "gen_b and ref")
+    if a.shape[0] != b.shape[0]:
+        raise EvaluationError(
+            f"gen_a has {a.shape[0]} items and gen_b {b.shape[0]}; the paired interval needs the "
+            "same items in the same order"
+        )
+    num = _positive_int(num, "num")
+    rng = np.random.default_rng(seed)
+    diffs = np.empty(num)
+    for i in range(num):
+        ia = rng.integers(len(a), size=len(a))
+        ir = rng.integers(len(r), size=len(r))
+        diffs[i] = fid(a[ia], r[ir]) - fid(b[ia], r[ir])
+    lo, hi = np.percentile(diffs, [2.5, 97.5])
+    return BootstrapInterval(fid(a, r) - fid(b, r), float(lo), float(hi))
