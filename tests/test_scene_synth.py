@@ -131,3 +131,21 @@ def test_goal_captions_read_as_a_move_with_the_named_hands(hands):
             assert parse_prompt(text).action == "move", text
         for text in texts["detailed"] + texts["grasp"]:
             assert parse_prompt(text).hands == hands, text
+
+
+def test_generate_with_a_scene_reads_it_then_says_the_model_has_no_scene_input(tmp_path):
+    from typer.testing import CliRunner
+
+    from hoisynth.cli import app
+
+    path = sample_scene(1).save(tmp_path / "scene.json")
+    out = tmp_path / "out"
+    result = CliRunner().invoke(
+        app, ["generate", "The person lifts the mug.", "--scene", str(path), "--out", str(out)]
+    )
+    assert result.exit_code == 2 and "has no scene input" in result.output
+    assert not out.exists()
+    (tmp_path / "bad.json").write_text("{}")
+    result = CliRunner().invoke(app, ["generate", "The person lifts the mug.", "--scene", str(tmp_path / "bad.json"),
+                                      "--out", str(out)])  # fmt: skip
+    assert result.exit_code == 2 and "not a hoisynth scene" in result.output

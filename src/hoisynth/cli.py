@@ -172,6 +172,28 @@ def bench_geometry(
     typer.echo(format_table(rows))
 
 
+@bench_app.command("scene")
+@user_errors
+def bench_scene(
+    probe: Annotated[
+        bool, typer.Option(help="Also train the goal-localisation probe of each scene encoder.")
+    ] = False,
+    steps: Annotated[int, typer.Option(help="Probe training steps per encoder.")] = 300,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+) -> None:
+    """Seconds per scene step (sampling, FPS, features, encoders, SDF); --probe: encoder ablation."""
+    import torch
+
+    from hoisynth.scene.bench import format_rows, run_scene_benchmark
+
+    torch.set_num_threads(1)
+    typer.echo(format_rows(run_scene_benchmark(seed=seed)))
+    if probe:
+        from hoisynth.scene.probe import format_probe, run_goal_probe
+
+        typer.echo(format_probe(run_goal_probe(steps=steps, seed=seed)))
+
+
 @bench_app.command("reconstruct")
 @user_errors
 def bench_reconstruct(
@@ -1004,6 +1026,10 @@ def generate(
     ] = None,
     hand_model: HandModelOption = None,
     mano_dir: ManoDirOption = None,
+    scene: Annotated[
+        Path | None,
+        typer.Option(help="Scene file (.json/.npz scene, .ply/.obj mesh or points, 3DGS .ply)."),
+    ] = None,
 ) -> None:
     """Generate hand-object motion from text for an object mesh (or a built-in object)."""
     import json
@@ -1022,6 +1048,10 @@ def generate(
     jobs = _read_prompts(prompts) if prompts else [(text, None)]
     for prompt, _ in jobs:
         check_prompt(prompt)
+    if scene is not None:  # no scene-conditioned model yet: read the file, then refuse
+        from hoisynth.scene.generation import check_scene_generation
+
+        check_scene_generation(scene, checkpoint)
     if num_samples < 1:
         raise HoisynthError(f"--num-samples must be at least 1, got {num_samples}")
     num_threads = set_threads(threads)
