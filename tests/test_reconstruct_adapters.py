@@ -186,3 +186,29 @@ def test_hot3d_clip_mano_keypoints_and_object_poses(tmp_path) -> None:  # noqa: 
         load_hot3d_clip(path, {}, hand=mano)
     with pytest.raises(AdapterError, match="object 9 has no pose"):
         load_hot3d_clip(path, {5: (BOX_V, BOX_F)}, object_id=9, hand=mano)
+
+
+def test_cli_data_tracks_from_egodex(tmp_path) -> None:  # noqa: ANN001
+    from typer.testing import CliRunner
+
+    from hoisynth.cli import app
+
+    kp, cam = _scene()
+    rot, t = _world("y")
+    src = tmp_path / "egodex" / "pour"
+    src.mkdir(parents=True)
+    _h5(src / "0.hdf5", kp @ rot.T + t, cam @ rot.T + t)
+    mesh = tmp_path / "box.obj"
+    trimesh.Trimesh(BOX_V, BOX_F).export(mesh)
+    pose = ",".join(f"{v:.12f}" for v in [*t, *Rotation.from_matrix(rot).as_rotvec()])
+    out = tmp_path / "tracks"
+    res = CliRunner().invoke(app, ["data", "tracks", str(tmp_path / "egodex"), "--out", str(out),
+                                   "--object", str(mesh), "--object-pose", pose])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    back = load_tracks(out / "egodex_pour_0.npz")
+    np.testing.assert_allclose(back.hands["right"].keypoints, kp, atol=1e-5)
+    assert back.text == "pick up the box" and back.object_vertices is not None
+    bad = CliRunner().invoke(app, ["data", "tracks", str(tmp_path / "egodex"), "--out",
+                                   str(tmp_path / "t2")])  # fmt: skip
+    assert bad.exit_code != 0 and "--object-pose" in bad.output
+    assert not (tmp_path / "t2").exists()

@@ -1207,6 +1207,48 @@ def data_reconstruct(
     )
 
 
+@data_app.command("tracks")
+@user_errors
+def data_tracks(
+    source: Annotated[Path, typer.Argument(help="HOT3D clip (.tar), EgoDex .hdf5, or a folder.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the .npz track files.")],
+    object_: Annotated[
+        Path | None,
+        typer.Option("--object", help="EgoDex: the object's mesh; HOT3D: its object_models dir."),
+    ] = None,
+    object_pose: Annotated[
+        str | None,
+        typer.Option(help="EgoDex: x,y,z,rx,ry,rz (m, axis-angle) of the object at frame 0."),
+    ] = None,
+    object_id: Annotated[int | None, typer.Option(help="HOT3D: the object's BOP id.")] = None,
+    up: Annotated[str, typer.Option(help="The source world's up axis (auto, y, z, -y, ...).")] = (
+        "auto"
+    ),
+    mano_dir: ManoDirOption = None,
+) -> None:
+    """Track files from HOT3D clips or EgoDex recordings (docs/reconstruction.md)."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from hoisynth.reconstruct.adapters import convert_to_tracks
+
+    pose = None
+    if object_pose is not None:
+        try:
+            vals = [float(v) for v in object_pose.split(",")]
+        except ValueError:
+            vals = []
+        if len(vals) != 6:
+            raise HoisynthError(f"--object-pose {object_pose!r}: give x,y,z,rx,ry,rz (6 numbers)")
+        pose = np.eye(4)
+        pose[:3, :3] = Rotation.from_rotvec(vals[3:]).as_matrix()
+        pose[:3, 3] = vals[:3]
+    written = convert_to_tracks(source, out, object_mesh=object_, object_pose=pose,
+                                object_id=object_id, mano_dir=mano_dir, up=up)  # fmt: skip
+    typer.echo(f"wrote {len(written)} track files to {out}; next: hoisynth data reconstruct "
+               f"--tracks {out} --out DATASET")  # fmt: skip
+
+
 @data_app.command("stats")
 @user_errors
 def data_stats(

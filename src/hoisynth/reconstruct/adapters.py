@@ -39,6 +39,7 @@ from __future__ import annotations
 import json
 import os
 import tarfile
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +53,7 @@ __all__ = [
     "AdapterError",
     "canonical_frame",
     "egodex_joint_names",
+    "convert_to_tracks",
     "load_egodex",
     "load_hot3d_clip",
 ]
@@ -273,7 +275,7 @@ def _read_json(tar: tarfile.TarFile, name: str, where: Path):  # noqa: ANN202
 
 def load_hot3d_clip(
     path: str | os.PathLike[str],
-    object_meshes: dict[int, tuple[np.ndarray, np.ndarray]],
+    object_meshes: Mapping[int, tuple[np.ndarray, np.ndarray]] | Callable,
     *,
     object_id: int | None = None,
     mano_dir: str | os.PathLike[str] | None = None,
@@ -286,7 +288,7 @@ def load_hot3d_clip(
     Args:
         path: the ``clip-<id>.tar`` file.
         object_meshes: BOP object id -> (vertices (V, 3) metres, faces (F, 3)) in the object's
-            frame (HOT3D's ``object_models``, loaded by the caller).
+            frame (HOT3D's ``object_models``), or a function of the id giving that (or None).
         object_id: which object (BOP id); default: the one that moves most in the clip.
         mano_dir: the MANO files (else ``$HOISYNTH_MANO_DIR``); or pass ``hand``.
         up: the world's up axis, or ``"auto"`` (from the camera above the wrists).
@@ -331,11 +333,13 @@ def load_hot3d_clip(
     if object_id not in complete:
         raise AdapterError(f"HOT3D {p}: object {object_id} has no pose in every frame; objects "
                            f"with poses: {sorted(complete)}")  # fmt: skip
-    if object_id not in object_meshes:
+    found = (object_meshes(object_id) if callable(object_meshes)
+             else object_meshes.get(object_id))  # fmt: skip
+    if found is None:
         raise AdapterError(f"HOT3D {p}: no mesh for object {object_id}; load "
                            f"object_models/obj_{object_id:06d}.glb")  # fmt: skip
     obj = complete[object_id]
-    verts, faces = object_meshes[object_id]
+    verts, faces = found
     # hands: MANO keypoints
     if hand is None:
         from hoisynth import hands as hand_models
@@ -387,3 +391,75 @@ def load_hot3d_clip(
         metadata={"source": "hot3d", "file": str(p), "object_bop_id": int(object_id),
                   "world_to_hoisynth": _affine(rot, t)},
     )  # fmt: skip
+
+
+def convert_to_tracks(
+    source: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    *,
+    object_mesh: str | os.PathLike[str] | None = None,
+    object_pose: np.ndarray | None = None,
+    object_id: int | None = None,
+    mano_dir: str | os.PathLike[str] | None = None,
+    up: str = "auto",
+) -> list[Path]:
+    """Write one hoisynth track file per HOT3D clip (``*.tar``) or EgoDex file (``*.hdf5``).
+
+    Args:
+        source: a file or a folder (searched recursively).
+        out_dir: folder for ``<name>.npz`` (``hoisynth data reconstruct --tracks out_dir``).
+        object_mesh: EgoDex: the object's mesh file; HOT3D: the folder of its object models
+            (``obj_<id>.glb`` / ``.ply``).
+        object_pose: EgoDex: (4, 4) object-to-world pose at the first frame (EgoDex world).
+        object_id: HOT3D: the object (BOP id; default: the one that moves most).
+        up: the source world's up axis or ``"auto"`` (EgoDex's own default is ``"y"``).
+    """
+    from hoisynth.geometry.mesh import ObjectMesh
+    from hoisynth.reconstruct.tracks import save_tracks
+
+    src = Path(source)
+    files = [src] if src.is_file() else sorted(
+        [*src.rglob("*.tar"), *src.rglob("*.hdf5")]) if src.is_dir() else []  # fmt: skip
+    if not files:
+        raise AdapterError(f"{src}: no HOT3D clip (.tar) or EgoDex file (.hdf5) found")
+    out = Path(out_dir)
+    seqs: list[TrackSequence] = []
+    hot3d_hand = None
+    for f in files:
+        if f.suffix == ".hdf5":
+            if object_mesh is None or object_pose is None:
+                raise AdapterError("EgoDex files have no objects: pass --object MESH and "
+                                   "--object-pose (its pose at the first frame)")  # fmt: skip
+            mesh = ObjectMesh.load(object_mesh)
+            seq = load_egodex(f, mesh.vertices, mesh.faces, object_pose,
+                              object_name=Path(object_mesh).stem, up="y" if up == "auto" else up)  # fmt: skip
+        elif f.suffix == ".tar":
+            if object_mesh is None or not Path(object_mesh).is_dir():
+                raise AdapterError("HOT3D clips need --object DIR, the folder of HOT3D's "
+                                   "object_models (obj_<id>.glb)")  # fmt: skip
+            models = Path(object_mesh)
+
+            def mesh_of(bop: int, models: Path = models):  # noqa: ANN202
+                for ext in (".glb", ".ply", ".obj"):
+                    if (models / f"obj_{bop:06d}{ext}").is_file():
+                        m = ObjectMesh.load(models / f"obj_{bop:06d}{ext}")
+                        # HOT3D's models are in millimetres when their extent is > 3 m
+                        scale = 0.001 if np.ptp(m.vertices, axis=0).max() > 3.0 else 1.0
+                        return m.vertices * scale, m.faces
+                return None
+
+            if hot3d_hand is None:
+                from hoisynth import hands as hand_models
+
+                hot3d_hand = hand_models.create("mano", mano_dir, use_pca=True,
+                                                num_pca_comps=15, flat_hand_mean=False)  # fmt: skip
+            seq = load_hot3d_clip(f, mesh_of, object_id=object_id, hand=hot3d_hand, up=up)
+        else:
+            raise AdapterError(f"{f}: not a .tar (HOT3D clip) or .hdf5 (EgoDex) file")
+        seqs.append(seq)
+    written = []  # every file read before any is written
+    for seq in seqs:
+        path = out / f"{seq.name}.npz"
+        save_tracks(path, seq)
+        written.append(path)
+    return written
