@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hoisynth.data.sequence import HOISequence
+from hoisynth.data.sequence import HandTrack, HOISequence
 from hoisynth.scene import GoalRegion, Scene, SceneBox, sample_scene
 from hoisynth.scene.metrics import goal_reaching, penetration, sequence_scene_metrics, summarize
 from hoisynth.scene.paths import choose_goal_point, object_clearance, plan_carry
@@ -55,7 +55,7 @@ def _cube_sequence(z: np.ndarray) -> HOISequence:
     t = len(z)
     return HOISequence(
         fps=10.0, object_name="cube", object_transl=np.stack([np.full(t, 0.3), np.zeros(t), z], 1),
-        object_orient=np.zeros((t, 3)), hands={}, object_vertices=verts, object_faces=faces,
+        object_orient=np.zeros((t, 3)), hands={"right": HandTrack.absent(t)}, object_vertices=verts, object_faces=faces,
     )  # fmt: skip
 
 
@@ -122,3 +122,29 @@ def test_goal_points_of_sampled_scenes_hold_the_object_clear():
             assert scene.sdf(cube + p, exclude=(goal.support,)).min() >= 0.01
             assert scene.sdf(cube + p).min() >= -5e-4  # standing on the support, not in it
     assert found >= 6
+
+
+def test_dataset_report_recomputes_scene_metrics_from_the_files(tmp_path):
+    from hoisynth.data.index import DatasetIndex, IndexRecord
+    from hoisynth.scene.metrics import dataset_scene_report
+
+    scene = _scene()
+    clean = _cube_sequence(np.array([0.1, 0.0]))  # ends in the goal
+    clean.metadata = {"scene": scene.to_dict()}
+    clean.labels = {"action": "move", "scene_goal": "right_of_box_0"}
+    hit = _cube_sequence(np.array([0.1, 0.05]))
+    hit.object_transl[:, 0] = 0.0  # inside the box: its lower corners 3 cm from the box sides
+    hit.metadata = {"scene": scene.to_dict()}
+    records = []
+    for i, seq in enumerate([clean, hit]):
+        seq.save(tmp_path / "train" / f"{i:06d}.npz")
+        records.append(
+            IndexRecord(f"train/{i:06d}.npz", "train", "cube", "move", None, seq.num_frames)
+        )
+    DatasetIndex(records, source="synthetic").write(tmp_path)
+    rep = dataset_scene_report(tmp_path, progress=False)
+    assert rep["sequences"] == 2 and rep["goal_success_rate"] == 1.0
+    assert (
+        rep["object_scene_collision_rate"] == 0.5 and rep["object_obstacle_collision_rate"] == 0.5
+    )
+    assert rep["object_scene_worst_depth_mm"] == pytest.approx(30.0, abs=1e-3)

@@ -116,3 +116,48 @@ def summarize(rows: list[dict]) -> dict[str, float]:
             if k.endswith("max_depth_mm"):
                 out[k.replace("max_depth", "worst_depth")] = float(np.max(vals))
     return out
+
+
+def dataset_scene_report(folder, max_items: int | None = None, frame_stride: int = 1,  # noqa: ANN001
+                         progress: bool = True) -> dict[str, float]:  # fmt: skip
+    """Scene metrics of a dataset folder's sequences, recomputed from the files: each sequence's
+    scene from ``metadata["scene"]`` (the bare table when it has none), its goal from
+    ``labels["scene_goal"]``. Adds the same penetration with the table left out
+    (``*_obstacle_*``: wall, shelves, boxes) and the share of fallback sequences."""
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from hoisynth.data.index import DatasetIndex
+    from hoisynth.data.sequence import HOISequence
+    from hoisynth.hands import create
+    from hoisynth.scene.sampler import table_only
+
+    folder = Path(folder)
+    records = DatasetIndex.read(folder).records()
+    if max_items is not None:
+        records = records[:max_items]
+    hands: dict = {}
+    rows = []
+    for rec in tqdm(records, desc="scene metrics", unit="seq", disable=not progress):
+        seq = HOISequence.load(folder / rec.file)
+        scene = Scene.from_dict(seq.metadata["scene"]) if "scene" in seq.metadata else table_only()
+        if seq.hand_model not in hands:
+            hands[seq.hand_model] = create(seq.hand_model, flat_hand_mean=True)
+        goal = seq.labels.get("scene_goal")
+        row = sequence_scene_metrics(
+            seq, scene, hands[seq.hand_model], goal, frame_stride=frame_stride
+        )
+        obstacles = tuple(p.name for p in scene.parts if p.label == "table")
+        if len(obstacles) < len(scene.parts):
+            frames = np.arange(0, seq.num_frames, max(frame_stride, 1))
+            pen = penetration(seq.object_vertices_world()[frames], scene, exclude=obstacles)
+            row["object_obstacle_collision"] = pen.collision
+            if seq.present_sides:
+                outs = seq.hand_outputs(hands[seq.hand_model], frames)
+                v = np.concatenate([o.vertices.detach().double().numpy() for o in outs.values()], 1)
+                row["hand_obstacle_collision"] = penetration(v, scene, exclude=obstacles).collision
+        row["scene_fallback"] = bool(seq.labels.get("scene_fallback", False))
+        row["in_scene"] = "scene" in seq.metadata and len(scene.parts) > 1
+        rows.append(row)
+    return summarize(rows)
