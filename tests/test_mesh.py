@@ -352,7 +352,7 @@ def test_error_non_manifold_edge() -> None:
 
 
 def test_error_millimetres_and_too_small(tmp_path) -> None:
-    from hoisynth.geometry.mesh_import import import_mesh
+    from hoisynth.geometry.mesh import import_mesh
 
     path = tmp_path / "mug_mm.stl"
     trimesh.creation.box(extents=BOX_EXTENTS * 1000).export(path)

@@ -18,13 +18,11 @@ from typer.testing import CliRunner
 
 from hoisynth.cli import app
 from hoisynth.errors import HoisynthError, MeshError
-from hoisynth.geometry.mesh import ObjectMesh
+from hoisynth.geometry.mesh import ObjectMesh, _remesh, import_mesh
 from hoisynth.geometry.mesh_import import (
     GRASPABLE_MAX_M,
     GRASPABLE_MIN_M,
     MeshImportOptions,
-    _remesh,
-    import_mesh,
     suggest_scale,
 )
 

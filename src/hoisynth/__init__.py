@@ -17,7 +17,7 @@ The package is organised by job:
 
 from typing import Any
 
-__version__ = "0.1.0"
+from hoisynth._version import __version__
 
 __all__ = ["HOIPipeline", "HOISequence", "__version__"]
 

@@ -485,7 +485,7 @@ def _import_objects(names: list[str], options) -> dict:  # noqa: ANN001
     """Each mesh file among ``names`` imported once (with a line on what was done), built-in
     names kept as they are: ``{name: ObjectMesh or name}``."""
     from hoisynth.geometry.mesh import SUPPORTED_SUFFIXES
-    from hoisynth.geometry.mesh_import import import_mesh
+    from hoisynth.geometry.mesh import import_mesh
 
     objects: dict = {}
     for name in dict.fromkeys(names):
@@ -519,7 +519,7 @@ def mesh_check(
     repair: RepairOption = False,
 ) -> None:
     """Load and validate an object mesh: size, units, up axis, watertightness (and repair)."""
-    from hoisynth.geometry.mesh_import import import_mesh
+    from hoisynth.geometry.mesh import import_mesh
 
     imported = import_mesh(path, _mesh_options(units, scale, up, repair))
     mesh, report = imported.mesh, imported.report

@@ -9,7 +9,8 @@ libigl for the distance queries) and ~0.1 s of queries, a third of the 2-second 
 - ``assets/objects/builtin_meshes.npz``: the validated vertex and face arrays (exact float64);
 - ``assets/objects/builtin_encodings.npz``: each object's SDF grid (the refinement's default
   resolution and padding) and BPS code (the shipped model's basis), of the object as the
-  pipeline places it (:func:`hoisynth.pipeline.rest_on_table`).
+  pipeline places it (:func:`hoisynth.geometry.mesh.rest_on_table`), written by
+  :func:`hoisynth.pipeline.builtin_assets.write_builtin_assets` (a maintainer step).
 
 The shipped meshes *are* the built-in objects: :func:`hoisynth.data.objects.builtin_object`
 returns them for seed 0, so the synthetic data, training and generation use the same arrays on
@@ -22,9 +23,10 @@ ones, and that rebuilding every object with the installed libraries gives the sh
 *geometry* (volume, bounding box, surface distance; not the triangulation), so a change of a
 builder cannot leave them stale.
 
-Regenerating the assets is a deliberate maintainer step, :func:`write_builtin_assets`: after the
-refinement's grid settings or the shipped model's basis changed it recomputes the encodings of the
-shipped meshes; only after a builder changed does it rebuild the meshes (``rebuild_meshes=True``),
+Regenerating the assets is a deliberate maintainer step,
+:func:`hoisynth.pipeline.builtin_assets.write_builtin_assets`: after the refinement's grid
+settings or the shipped model's basis changed it recomputes the encodings of the shipped
+meshes; only after a builder changed does it rebuild the meshes (``rebuild_meshes=True``),
 with the installed libraries, which changes their arrays (and fingerprints) even where the shapes
 did not change; the shipped model was trained on the old ones.
 """
@@ -38,7 +40,6 @@ from typing import Any
 
 import numpy as np
 
-from hoisynth._io import atomic_save_npz
 from hoisynth.geometry.mesh import ObjectMesh
 
 _ASSETS = Path(__file__).resolve().parent.parent / "assets" / "objects"
@@ -135,75 +136,3 @@ def _float32_tensor(values: np.ndarray):  # noqa: ANN201 - torch.Tensor
 
 
 # ---------------------------------------------------------------------------- writing
-def builtin_mesh_arrays() -> dict[str, np.ndarray]:
-    """Build every built-in object (seed 0) with the installed libraries (not the shipped
-    meshes) and return the arrays :data:`MESH_ASSET` stores."""
-    from hoisynth.data.objects import builtin_object, list_builtin_objects
-
-    arrays: dict[str, np.ndarray] = {}
-    for name in list_builtin_objects():
-        mesh = builtin_object(name, procedural=True).to_object_mesh()
-        arrays[f"{name}/vertices"] = np.asarray(mesh.vertices, dtype=np.float64)
-        arrays[f"{name}/faces"] = np.asarray(mesh.faces, dtype=np.int32)
-    return arrays
-
-
-def builtin_encoding_arrays(
-    meshes: dict[str, np.ndarray], basis: Any, resolution: int, padding: float
-) -> dict[str, np.ndarray]:
-    """SDF grids and BPS codes of the placed built-in objects (the :data:`ENCODING_ASSET`
-    arrays) from the mesh arrays of :func:`builtin_mesh_arrays`."""
-    from hoisynth.geometry.sdf_grid import SDFGrid
-    from hoisynth.pipeline import rest_on_table
-
-    arrays: dict[str, np.ndarray] = {}
-    names = sorted({key.split("/")[0] for key in meshes})
-    for name in names:
-        mesh = rest_on_table(
-            ObjectMesh(meshes[f"{name}/vertices"], meshes[f"{name}/faces"], name=name)
-        )
-        grid = SDFGrid.from_mesh(mesh, resolution=resolution, padding=padding)
-        arrays[f"{name}/sdf_values"] = grid.values.numpy().astype(np.float32)
-        arrays[f"{name}/sdf_origin"] = grid.origin.double().numpy()
-        arrays[f"{name}/sdf_spacing"] = np.float64(float(grid.spacing))
-        arrays[f"{name}/sdf_key"] = np.array(sdf_key(mesh, resolution, padding))
-        arrays[f"{name}/bps_code"] = np.asarray(basis.encode(mesh), dtype=np.float32)
-        arrays[f"{name}/bps_key"] = np.array(bps_key(mesh, basis))
-    return arrays
-
-
-def write_builtin_assets(
-    model: str | Path = "default", *, rebuild_meshes: bool = False
-) -> tuple[Path, Path]:
-    """Rewrite :data:`ENCODING_ASSET` (and, with ``rebuild_meshes``, :data:`MESH_ASSET`): a
-    maintainer's step, see the module doc.
-
-    - the refinement's grid settings or the shipped model's basis changed: the shipped meshes are
-      kept and only the encodings are recomputed,
-      ``python -c "from hoisynth.data.builtin_meshes import write_builtin_assets as w; w()"``;
-    - a builder changed: ``w(rebuild_meshes=True)`` also rebuilds every mesh with the installed
-      libraries. The new arrays become the built-in objects (seed 0) of every install; data
-      generated and models trained before used the old ones.
-    """
-    from hoisynth.geometry.bps import BPSBasis
-    from hoisynth.pipeline import DEFAULT_MODEL_DIR
-    from hoisynth.refine import RefineConfig, grid_padding
-
-    root = DEFAULT_MODEL_DIR if str(model) == "default" else Path(model)
-    basis = BPSBasis.load(root / "bps.npz")
-    cfg = RefineConfig()
-    shipped = _archive(MESH_ASSET)
-    if rebuild_meshes or shipped is None:
-        meshes = builtin_mesh_arrays()
-    else:
-        meshes = {key: np.array(shipped[key]) for key in sorted(shipped.keys)}
-    encodings = builtin_encoding_arrays(meshes, basis, cfg.grid_resolution, grid_padding(cfg))
-    _ASSETS.mkdir(parents=True, exist_ok=True)
-    if rebuild_meshes or shipped is None:
-        atomic_save_npz(MESH_ASSET, **meshes)
-    atomic_save_npz(ENCODING_ASSET, **encodings)
-    _archive.cache_clear()
-    from hoisynth.data.objects import _shipped_cached
-
-    _shipped_cached.cache_clear()
-    return MESH_ASSET, ENCODING_ASSET

@@ -23,6 +23,7 @@ Shorter windows are padded at the end (``frame_mask`` False there); longer ones 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -275,10 +276,12 @@ class HOIStageDataset(Dataset):
         split: str = "train",
         text_encoder_name: str = "minilm",
         seed: int = 0,
-        text_codes: bool = False,
+        text_code: Callable[[str], np.ndarray] | None = None,
     ) -> None:
         directory = Path(directory)
-        self.text_codes = text_codes
+        #: ``text -> vector`` given as ``extra`` with each item's text (the prompt code of
+        #: :mod:`hoisynth.text.prompt_code` when trained with ``data.options.text_codes``)
+        self.text_code = text_code
         self.stage = stage
         self.feature_config = stage.feature_config()
         feat_path = directory / "features" / f"{stage.variant}.npz"
@@ -405,43 +408,6 @@ class HOIStageDataset(Dataset):
             text = texts[level][int(rng.integers(len(texts[level])))]
             tokens, tmask, pooled = self.text_table.get(text)
             out.update(text_tokens=tokens, text_mask=tmask, text_pooled=pooled)
-            if self.text_codes:
-                from hoisynth.text.prompt_code import prompt_code
-
-                out["extra"] = torch.as_tensor(prompt_code(text))
+            if self.text_code is not None:
+                out["extra"] = torch.as_tensor(self.text_code(text))
         return out
-
-
-def dataset_from_config(data_config) -> HOIStageDataset:  # noqa: ANN001 - training DataConfig
-    """The ``"folder"`` data source of :mod:`hoisynth.training`: a prepared dataset folder."""
-    if not data_config.path:
-        raise HoisynthError("data.path is not set; pass the dataset folder (e.g. --data DIR)")
-    directory = Path(data_config.path)
-    index = DatasetIndex.read(directory)
-    hand = data_config.hand_model or index.hand_model
-    check_hand_model(index, hand, directory)
-    stage = StageConfig(
-        stage=data_config.stage,
-        grasp_frames=data_config.num_frames if data_config.stage == "grasp" else 50,
-        full_frames=data_config.num_frames if data_config.stage == "full" else 200,
-        distance_mode=data_config.distance_mode,
-        num_pca_comps=data_config.num_pca_comps,
-        hand_model=hand,
-    )
-    if not (directory / "features" / f"{stage.variant}.npz").is_file():
-        from hoisynth.text import get_text_encoder
-
-        prepare_features(
-            directory,
-            stage,
-            text_encoder=get_text_encoder(data_config.text_encoder),
-            workers=int(data_config.options.get("feature_workers", 2)),
-            mano_dir=data_config.options.get("mano_dir"),
-        )
-    return HOIStageDataset(
-        directory,
-        stage,
-        split=data_config.split,
-        text_encoder_name=data_config.text_encoder,
-        text_codes=bool(data_config.options.get("text_codes", False)),
-    )

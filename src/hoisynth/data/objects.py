@@ -23,7 +23,7 @@ canonical seed 0, :func:`make_object` and :func:`builtin_object` return the arra
 grasp regions: every install generates data, trains and generates from the same geometry, and the
 shipped SDF grids and BPS codes (keyed by the mesh arrays) apply. Other seeds are built here; their
 triangulation (not their shape) can vary with the library versions. ``procedural=True`` builds
-seed 0 too (what :func:`hoisynth.data.builtin_meshes.write_builtin_assets` and the test that
+seed 0 too (what :func:`hoisynth.pipeline.builtin_assets.write_builtin_assets` and the test that
 compares the shipped meshes with the builders use).
 
 The registry :data:`OBJECT_FAMILIES` maps family names to :class:`FamilySpec`; objects are named

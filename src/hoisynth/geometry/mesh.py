@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -25,11 +26,21 @@ import numpy as np
 
 from hoisynth._io import atomic_write_bytes
 from hoisynth.errors import MeshError
+from hoisynth.geometry.mesh_import import (
+    TRAINED_MAX_M,
+    TRAINED_MIN_M,
+    MeshImportOptions,
+    MeshReport,
+    Units,
+    UpAxis,
+    format_length,
+    resolve_size,
+    to_z_up,
+)
 
 if TYPE_CHECKING:  # imported where needed: trimesh and scipy take ~0.5 s to import
     import trimesh
 
-    from hoisynth.geometry.mesh_import import MeshImportOptions
 
 #: The libigl module once imported, None without libigl (tests set None to use the fallback).
 #: Imported on the first query, not with this module: it costs ~0.15 s (it loads scipy.sparse),
@@ -47,11 +58,6 @@ def _igl_module() -> Any:
         _igl = igl
     return _igl
 
-
-Units = Literal["auto", "m", "mm", "cm"]
-
-#: Which file axis points up: ``"z"`` (hoisynth's world) or ``"y"`` (glTF, many .obj exports).
-UpAxis = Literal["z", "y"]
 
 #: File suffixes :meth:`ObjectMesh.load` accepts.
 SUPPORTED_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
@@ -270,7 +276,7 @@ class ObjectMesh:
         (``up``) and checked to be a graspable size (:data:`~hoisynth.geometry.mesh_import.
         GRASPABLE_MIN_M` to ``GRASPABLE_MAX_M`` largest extent); an open mesh is refused unless
         ``repair`` closes it. See :class:`~hoisynth.geometry.mesh_import.MeshImportOptions` for
-        the options and :func:`~hoisynth.geometry.mesh_import.import_mesh` for a report of what
+        the options and :func:`import_mesh` for a report of what
         was done (chosen units, repairs).
 
         Args:
@@ -278,8 +284,6 @@ class ObjectMesh:
             options: all import options at once (default ``MeshImportOptions()``).
             units, scale, up, repair, max_faces: override the field of ``options`` of that name.
         """
-        from hoisynth.geometry.mesh_import import MeshImportOptions, import_mesh
-
         opts = options if options is not None else MeshImportOptions()
         given = {"units": units, "scale": scale, "up": up, "repair": repair, "max_faces": max_faces}
         changes = {k: v for k, v in given.items() if v is not None}
@@ -381,8 +385,6 @@ class ObjectMesh:
             raise MeshError(f"unknown units {units!r}; use one of 'auto', 'm', 'cm', 'mm'")
         v, f = _checked_arrays(vertices, faces, name, max_faces)
         if units == "auto":
-            from hoisynth.geometry.mesh_import import MeshImportOptions, resolve_size
-
             factor = resolve_size(float(np.ptp(v, axis=0).max()), name, MeshImportOptions()).factor
         else:
             factor = UNIT_SCALE[units]
@@ -636,3 +638,239 @@ class ObjectMesh:
         """(...,) signed distance in metres: NEGATIVE INSIDE, positive outside."""
         d = self.unsigned_distance(q)
         return np.where(self.contains(q), -d, d)
+
+
+def rest_on_table(mesh: ObjectMesh) -> ObjectMesh:
+    """The mesh moved so its bounding box is centred in x, y and its lowest point is at z = 0
+    (how the pipeline, the synthetic data and the shipped encodings place an object)."""
+    lo, hi = mesh.bounds
+    shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+    matrix = np.eye(4)
+    matrix[:3, 3] = shift
+    return mesh.transformed(matrix)
+
+
+# ---------------------------------------------------------------------- import
+#: Remeshing grid: cells along the largest extent, and at most this many grid points.
+REMESH_CELLS = 48
+REMESH_MAX_POINTS = 200_000
+
+
+@dataclass(frozen=True)
+class ImportedMesh:
+    """An imported mesh and its report."""
+
+    mesh: ObjectMesh
+    report: MeshReport
+
+
+def _fill_holes(tm: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int, int] | None:
+    """Close every simple boundary loop of an oriented manifold mesh with a fan of triangles.
+
+    Returns (closed mesh, holes, faces added), or None when the boundary is not a set of simple
+    loops of consistently oriented faces (then remesh)."""
+    import trimesh
+
+    v = np.asarray(tm.vertices)
+    f = np.asarray(tm.faces)
+    he = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    n = len(v)
+    key = he[:, 0] * n + he[:, 1]
+    if len(np.unique(key)) != len(key):  # a half-edge used twice: inconsistent orientation
+        return None
+    boundary = he[~np.isin(he[:, 1] * n + he[:, 0], key)]
+    nxt: dict[int, int] = {}
+    for a, b in boundary.tolist():
+        if a in nxt:  # two boundary edges leave one vertex: pinched, not a simple loop
+            return None
+        nxt[a] = b
+    loops = []
+    while nxt:
+        start, cur = nxt.popitem()
+        loop = [start]
+        while cur != start:
+            if cur not in nxt:
+                return None
+            loop.append(cur)
+            cur = nxt.pop(cur)
+        loops.append(loop)
+    new_v = [v]
+    new_f = [f]
+    count = n
+    for loop in loops:
+        ring = np.asarray(loop)
+        if len(ring) == 3:  # one triangle with the reversed edges
+            new_f.append(ring[[0, 2, 1]][None])
+            continue
+        new_v.append(v[ring].mean(axis=0)[None])
+        nxt_ring = np.roll(ring, -1)
+        # Boundary edge a -> b is closed by the triangle (b, a, centre).
+        new_f.append(np.stack([nxt_ring, ring, np.full(len(ring), count)], axis=1))
+        count += 1
+    closed = trimesh.Trimesh(np.concatenate(new_v), np.concatenate(new_f), process=False)
+    if not (closed.is_watertight and closed.is_winding_consistent):
+        return None
+    trimesh.repair.fix_normals(closed, multibody=True)
+    if not closed.volume > 0:
+        return None
+    return closed, len(loops), len(closed.faces) - len(f)
+
+
+def _remesh(tm: trimesh.Trimesh, name: str) -> tuple[trimesh.Trimesh, float]:
+    """A closed surface from a signed distance grid (winding-number sign); (mesh, grid pitch)."""
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    if _igl_module() is None:
+        raise MeshError(f"repairing '{name}' needs libigl; install it with pip install libigl")
+    v = np.ascontiguousarray(tm.vertices, dtype=np.float64)
+    f = np.ascontiguousarray(tm.faces, dtype=np.int64)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    ext = hi - lo
+    pitch = float(ext.max()) / REMESH_CELLS
+    pitch = min(pitch, max(float(ext.min()) / 6.0, 1e-9))  # thin parts get a finer grid
+    for _ in range(20):  # coarsen until the grid fits the point budget
+        shape = np.ceil((ext + 6 * pitch) / pitch).astype(int) + 1
+        if int(np.prod(shape)) <= REMESH_MAX_POINTS:
+            break
+        pitch *= 1.25
+    origin = lo - 3 * pitch
+    axes = [origin[k] + pitch * np.arange(shape[k]) for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    backend = _IglBackend(v, f)
+    inside = np.abs(backend.winding(grid)) > 0.5
+    _, dist, _ = backend.closest(grid)
+    sdf = np.where(inside, -dist, dist).reshape(shape)
+    if not inside.any():
+        raise MeshError(
+            f"mesh '{name}' encloses no volume even with its holes closed (a sheet or loose "
+            "triangles); model it as a solid, closed object in a mesh editor"
+        )
+    with np.errstate(invalid="ignore", divide="ignore"):  # zero-volume crumbs
+        verts, faces, _, _ = marching_cubes(sdf, level=0.0, spacing=(pitch, pitch, pitch))
+        out = trimesh.Trimesh(verts + origin, faces, process=False)
+        out.merge_vertices()
+        # Drop only faces that lost a corner to the weld (zero-area faces with three corners keep
+        # the surface closed, removing them would open it).
+        fa = np.asarray(out.faces)
+        out.update_faces((fa[:, 0] != fa[:, 1]) & (fa[:, 1] != fa[:, 2]) & (fa[:, 2] != fa[:, 0]))
+        out.remove_unreferenced_vertices()
+        trimesh.repair.fix_normals(out, multibody=True)
+        parts = out.split(only_watertight=False)
+        if len(parts) > 1:  # drop crumbs the grid left near holes
+            vols = np.array([abs(p.volume) for p in parts])
+            keep = [p for p, vol in zip(parts, vols, strict=True) if vol >= 1e-3 * vols.max()]
+            out = trimesh.util.concatenate(keep) if len(keep) > 1 else keep[0]
+    return out, pitch
+
+
+def close_mesh(tm: trimesh.Trimesh, name: str) -> tuple[trimesh.Trimesh, str]:
+    """A watertight, outward-oriented version of a cleaned mesh and one line saying what changed.
+
+    Holes bounded by simple loops are filled; other defects are remeshed (module docstring)."""
+    n_open, n_nm = _edge_counts(np.asarray(tm.faces))
+    before = len(tm.faces)
+    if n_nm == 0 and n_open > 0:
+        filled = _fill_holes(tm)
+        if filled is not None:
+            closed, holes, added = filled
+            what = f"{holes} hole{'s' if holes != 1 else ''}"
+            return closed, f"filled {what} ({n_open} boundary edges), +{added} faces"
+    out, pitch = _remesh(tm, name)
+    defects = f"{n_open} open and {n_nm} non-manifold edges"
+    if n_open == 0 and n_nm == 0:
+        defects = "inconsistent orientation"
+    return out, (
+        f"remeshed ({defects}) from a signed distance grid of {format_length(pitch)} cells, "
+        f"{before} -> {len(out.faces)} faces"
+    )
+
+
+# ---------------------------------------------------------------------- import
+def import_trimesh(
+    tm: trimesh.Trimesh,
+    name: str,
+    options: MeshImportOptions | None = None,
+    *,
+    suffix: str = "",
+) -> ImportedMesh:
+    """Import a ``trimesh.Trimesh`` (not modified) read from a file; see :func:`import_mesh`."""
+    opts = options or MeshImportOptions()
+    v, f = _checked_arrays(tm.vertices, tm.faces, name, opts.max_faces)
+    file_extent = float(np.ptp(v, axis=0).max())
+    try:
+        size = resolve_size(file_extent, name, opts)
+    except MeshError as exc:
+        message = str(exc)
+        if not opts.repair:  # say now that it is open too, so the next try can fix both
+            try:
+                probe = _cleaned_trimesh(v, f, name, repair=True)
+            except MeshError:
+                probe = None
+            if probe is not None and not probe.is_watertight:
+                n_open, n_nm = _edge_counts(np.asarray(probe.faces))
+                message += (
+                    f"; it is also not watertight ({n_open} open, {n_nm} non-manifold edges): "
+                    "add --repair"
+                )
+        raise MeshError(message) from None
+    v = to_z_up(v * size.factor, opts.up)
+    clean = _cleaned_trimesh(v, f, name, repair=True)
+    repair = None
+    if not (clean.is_watertight and clean.is_winding_consistent):
+        if not opts.repair:
+            n_open, n_nm = _edge_counts(np.asarray(clean.faces))
+            what = (
+                f"{n_open} open (boundary) edges and {n_nm} non-manifold edges"
+                if n_open or n_nm
+                else "its faces cannot be oriented consistently"
+            )
+            raise MeshError(
+                f"mesh '{name}' is not watertight: {what}; pass --repair (repair=True) to close "
+                "it, or close it in a mesh editor (MeshLab 'Close Holes', Blender '3D Print "
+                "Toolbox')"
+            )
+        clean, repair = close_mesh(clean, name)
+    elif opts.repair:
+        repair = "nothing to repair (already watertight)"
+    mesh = ObjectMesh._closed(clean, name, "", repaired=opts.repair)
+    if repair is not None:
+        repair += f"; volume {mesh.volume * 1000:.3g} L"
+    notes = []
+    if suffix.lower() in (".glb", ".gltf") and opts.up == "z":
+        notes.append("glTF files are y-up by specification: pass --up y if it lies on its side")
+    largest = float(mesh.extents.max())
+    if not TRAINED_MIN_M <= largest <= TRAINED_MAX_M:
+        notes.append(
+            f"{format_length(largest)} is outside the {TRAINED_MIN_M * 100:g}-"
+            f"{TRAINED_MAX_M * 100:g} cm of the shipped model's training objects; "
+            "expect rougher grasps"
+        )
+    report = MeshReport(
+        name=name,
+        units=size.units,
+        units_auto=size.auto,
+        scale=size.scale,
+        up=opts.up,
+        file_extent=file_extent,
+        repair=repair,
+        notes=tuple(notes),
+    )
+    return ImportedMesh(mesh, report)
+
+
+def import_mesh(path: str | Path, options: MeshImportOptions | None = None) -> ImportedMesh:
+    """Read a mesh file into a closed z-up :class:`ObjectMesh` in metres, and say what was done.
+
+    Args:
+        path: .obj/.ply/.stl/.glb (also .gltf/.off) file; scene parts are merged.
+        options: units, scale, up axis, repair (default ``MeshImportOptions()``).
+
+    Raises:
+        MeshError: unreadable file, a size that is not graspable (the message gives the fix),
+            an open mesh without ``repair`` (the message says ``--repair``), or a mesh that
+            cannot be repaired.
+    """
+    p = Path(path)
+    tm = ObjectMesh._read_file(p)
+    return import_trimesh(tm, p.stem, options, suffix=p.suffix)

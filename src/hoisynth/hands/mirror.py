@@ -22,7 +22,7 @@ from hoisynth.errors import HoisynthError
 from hoisynth.hands.model_data import NUM_POSE_PARAMS, NUM_SKELETON_JOINTS, HandModelData
 
 if TYPE_CHECKING:
-    from hoisynth.hands.parametric import ParametricHand
+    from hoisynth.hands.base import HandModel
 
 #: Per-axis sign of the reflection M = diag(-1, 1, 1).
 _REFLECT = np.array([-1.0, 1.0, 1.0])
@@ -93,7 +93,7 @@ def mirror_pose(
     global_orient: torch.Tensor,
     hand_pose: torch.Tensor,
     transl: torch.Tensor | None = None,
-    model: ParametricHand | None = None,
+    model: HandModel | None = None,
     betas: torch.Tensor | None = None,
     from_side: str = "right",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:

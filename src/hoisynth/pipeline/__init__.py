@@ -27,6 +27,7 @@ runs), :mod:`.join` (the table of joining strategies), :mod:`.core` (:class:`HOI
 importable from ``hoisynth.pipeline``.
 """
 
+from hoisynth.geometry.mesh import rest_on_table
 from hoisynth.pipeline.cleanup import postprocess
 from hoisynth.pipeline.config import GenerationConfig
 from hoisynth.pipeline.core import (
@@ -44,7 +45,6 @@ from hoisynth.pipeline.inputs import (
     load_object,
     mesh_key,
     placed_object,
-    rest_on_table,
 )
 from hoisynth.pipeline.join import JOINS, Join, choose_join
 from hoisynth.pipeline.stages import (

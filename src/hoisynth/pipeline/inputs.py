@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from hoisynth.errors import HoisynthError
-from hoisynth.geometry.mesh import SUPPORTED_SUFFIXES, ObjectMesh
+from hoisynth.geometry.mesh import SUPPORTED_SUFFIXES, ObjectMesh, rest_on_table
 
 MAX_PROMPT_CHARS = 1000
 
@@ -49,15 +49,6 @@ def load_object(obj: ObjectMesh | str | Path) -> ObjectMesh:
     from hoisynth.data.objects import builtin_object
 
     return builtin_object(text).to_object_mesh()
-
-
-def rest_on_table(mesh: ObjectMesh) -> ObjectMesh:
-    """The mesh moved so its bounding box is centred in x, y and its lowest point is at z = 0."""
-    lo, hi = mesh.bounds
-    shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
-    matrix = np.eye(4)
-    matrix[:3, 3] = shift
-    return mesh.transformed(matrix)
 
 
 def placed_object(obj: ObjectMesh | str | Path) -> ObjectMesh:

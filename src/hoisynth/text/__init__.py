@@ -9,16 +9,15 @@ from hoisynth.text.cache import (
 from hoisynth.text.encoders import (
     CLIP_DIR_ENV,
     T5_DIR_ENV,
-    TEXT_ENCODERS,
     CLIPTextEncoder,
     MiniLMEncoder,
     T5TextEncoder,
     TextEmbedding,
     TextEncoder,
-    get_text_encoder,
     masked_mean,
     minilm_model_dir,
 )
+from hoisynth.text.registry import TEXT_ENCODERS, get_text_encoder
 
 __all__ = [
     "CLIP_DIR_ENV",

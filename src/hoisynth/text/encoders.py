@@ -309,31 +309,3 @@ class T5TextEncoder(_HFEncoder):
     def _forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         tokens = self.model(**batch).last_hidden_state
         return tokens, masked_mean(tokens, batch["attention_mask"].bool())
-
-
-TEXT_ENCODERS = ("minilm", "clip", "t5")
-
-
-def get_text_encoder(
-    name: str = "minilm",
-    local_dir: str | os.PathLike[str] | None = None,
-    device: str | torch.device = "cpu",
-) -> TextEncoder:
-    """Build a text encoder by name: ``"minilm"`` (offline default), ``"clip"`` or ``"t5"``.
-
-    ``local_dir`` is the weights directory (for MiniLM it overrides the bundled copy; for CLIP/T5
-    it falls back to ``$HOISYNTH_CLIP_DIR`` / ``$HOISYNTH_T5_DIR``).
-    """
-    key = name.lower()
-    if key == "minilm":
-        # Same weights and outputs as MiniLMEncoder, without importing transformers (fast start).
-        from hoisynth.text.minilm_native import NativeMiniLMEncoder
-
-        return NativeMiniLMEncoder(local_dir, device=device)
-    if key == "clip":
-        return CLIPTextEncoder(local_dir, device=device)
-    if key == "t5":
-        return T5TextEncoder(local_dir, device=device)
-    raise ModelConfigError(
-        f"unknown text encoder {name!r}; choose one of: {', '.join(TEXT_ENCODERS)}"
-    )

@@ -185,10 +185,53 @@ def data_sources() -> list[str]:
 
 
 def _folder_source(data_config: Any) -> Dataset:
-    """``"folder"``: a prepared HOI data set folder (:mod:`hoisynth.data.dataset`)."""
-    from hoisynth.data.dataset import dataset_from_config
+    """``"folder"``: a prepared HOI data set folder (:mod:`hoisynth.data.dataset`); its
+    features are prepared first when missing."""
+    from pathlib import Path
 
-    return dataset_from_config(data_config)
+    from hoisynth.data.dataset import (
+        HOIStageDataset,
+        StageConfig,
+        check_hand_model,
+        prepare_features,
+    )
+    from hoisynth.data.index import DatasetIndex
+    from hoisynth.errors import HoisynthError
+
+    if not data_config.path:
+        raise HoisynthError("data.path is not set; pass the dataset folder (e.g. --data DIR)")
+    directory = Path(data_config.path)
+    index = DatasetIndex.read(directory)
+    hand = data_config.hand_model or index.hand_model
+    check_hand_model(index, hand, directory)
+    stage = StageConfig(
+        stage=data_config.stage,
+        grasp_frames=data_config.num_frames if data_config.stage == "grasp" else 50,
+        full_frames=data_config.num_frames if data_config.stage == "full" else 200,
+        distance_mode=data_config.distance_mode,
+        num_pca_comps=data_config.num_pca_comps,
+        hand_model=hand,
+    )
+    if not (directory / "features" / f"{stage.variant}.npz").is_file():
+        from hoisynth.text import get_text_encoder
+
+        prepare_features(
+            directory,
+            stage,
+            text_encoder=get_text_encoder(data_config.text_encoder),
+            workers=int(data_config.options.get("feature_workers", 2)),
+            mano_dir=data_config.options.get("mano_dir"),
+        )
+    text_code = None
+    if data_config.options.get("text_codes", False):
+        from hoisynth.text.prompt_code import prompt_code as text_code
+    return HOIStageDataset(
+        directory,
+        stage,
+        split=data_config.split,
+        text_encoder_name=data_config.text_encoder,
+        text_code=text_code,
+    )
 
 
 def _ensure_builtin() -> None:

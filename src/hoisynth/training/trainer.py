@@ -338,7 +338,7 @@ class Trainer:
 
     def checkpoint_config(self) -> dict[str, Any]:
         """The ``config.json`` content of this run's checkpoints."""
-        from hoisynth import __version__
+        from hoisynth._version import __version__
 
         pc = getattr(self.process, "config", None)
         return {
