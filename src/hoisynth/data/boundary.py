@@ -22,6 +22,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
 from hoisynth.errors import HoisynthError
+from hoisynth.geometry.contact import CONTACT_DISTANCE_M, CONTACT_MIN_VERTICES, STILL_SPEED_M_S
 
 DistanceFn = Callable[[np.ndarray, int], np.ndarray]
 """``fn(points (N, 3) metres, frame index) -> (N,)`` distance (or signed distance, negative
@@ -103,7 +104,7 @@ def object_speeds(object_transl: np.ndarray, fps: float) -> tuple[np.ndarray, np
 def contact_counts(
     hand_vertices: np.ndarray | Sequence[np.ndarray],
     object_vertices_world: np.ndarray | DistanceFn,
-    contact_threshold: float = 0.005,
+    contact_threshold: float = CONTACT_DISTANCE_M,
     frames: Sequence[int] | None = None,
 ) -> np.ndarray:
     """Number of hand vertices within ``contact_threshold`` of the object, per frame and hand.
@@ -159,9 +160,9 @@ def diffh2o_grasp_boundary(
     fps: float,
     hand_vertices: np.ndarray | Sequence[np.ndarray],
     object_vertices_world: np.ndarray | DistanceFn,
-    contact_threshold: float = 0.005,
-    min_contact_vertices: int = 7,
-    speed_threshold: float = 0.01,
+    contact_threshold: float = CONTACT_DISTANCE_M,
+    min_contact_vertices: int = CONTACT_MIN_VERTICES,
+    speed_threshold: float = STILL_SPEED_M_S,
 ) -> int | None:
     """DiffH2O's grasp/interaction boundary frame (DiffH2O Sec. 4.2.1, "Grasping Stage").
 

@@ -69,6 +69,7 @@ from hoisynth.data.grab_annotations import (
 from hoisynth.data.index import DatasetIndex, IndexRecord
 from hoisynth.data.sequence import HandTrack, HOISequence
 from hoisynth.errors import AnnotationError, HoisynthError, MissingAssetError
+from hoisynth.geometry.contact import CONTACT_DISTANCE_M, CONTACT_MIN_VERTICES, STILL_SPEED_M_S
 from hoisynth.hands.mirror import mirror_axis_angle_np, mirror_pose
 from hoisynth.hands.model_data import NUM_POSE_PARAMS
 from hoisynth.hands.parametric import ParametricHand
@@ -786,8 +787,8 @@ def _object_distance_fn(seq: HOISequence) -> Callable[[np.ndarray, int], np.ndar
 def detect_interaction(
     seq: HOISequence,
     mano: ParametricHand,
-    contact_threshold: float = 0.005,
-    min_contact_vertices: int = 7,
+    contact_threshold: float = CONTACT_DISTANCE_M,
+    min_contact_vertices: int = CONTACT_MIN_VERTICES,
 ) -> tuple[int | None, str, dict[str, Any]]:
     """Grasp frame (DiffH2O's heuristic) and active hands of a sequence.
 
@@ -821,7 +822,8 @@ def detect_interaction(
     if not active:
         active = [sides[int(np.argmax(touching))]]
     active_hands = "both" if len(active) == 2 else active[0]
-    info = {"contact_fraction": fractions, "grasp_rule": "DiffH2O (0.01 m/s, 7 vertices, 5 mm)"}
+    rule = f"DiffH2O ({STILL_SPEED_M_S:g} m/s, {min_contact_vertices} vertices, {contact_threshold * 1000:g} mm)"
+    info = {"contact_fraction": fractions, "grasp_rule": rule}
     return grasp, active_hands, info
 
 

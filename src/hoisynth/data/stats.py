@@ -22,6 +22,7 @@ import torch
 
 from hoisynth.data.sequence import HOISequence
 from hoisynth.errors import HoisynthError
+from hoisynth.geometry.contact import CONTACT_DISTANCE_M, HOLD_MIN_VERTICES
 
 
 @dataclass
@@ -83,7 +84,7 @@ def sequence_quality(
     seq: HOISequence,
     hand_model,  # noqa: ANN001
     stride: int = 1,
-    contact_threshold: float = 0.005,
+    contact_threshold: float = CONTACT_DISTANCE_M,
     min_contact_vertices: int = 1,
     sdf=None,  # noqa: ANN001 - optional SDFGrid of the object in its own frame
 ) -> SequenceQuality:
@@ -116,8 +117,8 @@ def active_hands(
     hand_model,  # noqa: ANN001
     start_frame: int | None = None,
     stride: int = 2,
-    contact_threshold: float = 0.005,
-    min_contact_vertices: int = 10,
+    contact_threshold: float = CONTACT_DISTANCE_M,
+    min_contact_vertices: int = HOLD_MIN_VERTICES,
     min_fraction: float = 0.5,
     sdf=None,  # noqa: ANN001
 ) -> tuple[str, dict[str, float]]:

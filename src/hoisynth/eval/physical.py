@@ -81,6 +81,12 @@ from scipy.ndimage import map_coordinates
 
 from hoisynth.errors import EvaluationError, HoisynthError
 from hoisynth.eval._scanline import Lattice, column_crossings, count_inside_both, winding_grid
+from hoisynth.geometry.contact import (
+    CONTACT_DISTANCE_M,
+    CONTACT_MIN_VERTICES,
+    LIFT_M,
+    STILL_SPEED_M_S,
+)
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.geometry.sdf_grid import grid_layout, grid_points
 
@@ -135,16 +141,16 @@ class PhysicalConfig:
     """
 
     pitch_m: float = 0.005
-    contact_threshold_m: float = 0.005
-    in_contact_min_vertices: int = 7
+    contact_threshold_m: float = CONTACT_DISTANCE_M
+    in_contact_min_vertices: int = CONTACT_MIN_VERTICES
     frame_stride: int = 1
     phy_joint_threshold_m: float = 0.005
     ground_z_m: float = 0.0
     ground_tolerance_m: float = 0.001
     phy_phase: Literal["held", "after_grasp"] = "held"
     phy_points: Literal["joints", "vertices"] = "joints"
-    support_tolerance_m: float = 0.005
-    still_speed_m_s: float = 0.01
+    support_tolerance_m: float = LIFT_M
+    still_speed_m_s: float = STILL_SPEED_M_S
     iv_method: Literal["scanline", "winding"] = "scanline"
     prefilter_resolution: int = 64
 
@@ -582,8 +588,8 @@ def interaction_start_frame(
     seq: object,
     hands: dict[str, HandPhysicalMetrics] | None = None,
     override: int | None = None,
-    min_contact_vertices: int = 7,
-    speed_threshold: float = 0.01,
+    min_contact_vertices: int = CONTACT_MIN_VERTICES,
+    speed_threshold: float = STILL_SPEED_M_S,
 ) -> tuple[int, str]:
     """First frame of the interaction phase and where it came from.
 

@@ -8,15 +8,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hoisynth.data.sequence import HOISequence
+from hoisynth.geometry.contact import CONTACT_DISTANCE_M
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.hands.base import HandModel
 from hoisynth.pipeline.inputs import mesh_key
 
 if TYPE_CHECKING:
     from hoisynth.geometry.sdf_grid import SDFGrid
-
-#: Hand vertices nearer than this to the object's surface touch it (the summaries' contact).
-CONTACT_DISTANCE_M = 0.005
 
 
 def summarize(
