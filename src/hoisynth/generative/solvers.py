@@ -15,25 +15,69 @@ so the sampling loop can run its callbacks on every state the network sees.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 
 from hoisynth.errors import GenerativeConfigError
 
-SOLVERS = ("euler", "midpoint", "heun")
 VelocityFn = Callable[[torch.Tensor, float, int], torch.Tensor]
+
+
+def _euler(
+    velocity: VelocityFn, x: torch.Tensor, tau: float, tau_next: float, v0: torch.Tensor
+) -> torch.Tensor:
+    return x + (tau_next - tau) * v0
+
+
+def _midpoint(
+    velocity: VelocityFn, x: torch.Tensor, tau: float, tau_next: float, v0: torch.Tensor
+) -> torch.Tensor:
+    h = tau_next - tau
+    x_mid = x + (0.5 * h) * v0
+    return x + h * velocity(x_mid, tau + 0.5 * h, 1)
+
+
+def _heun(
+    velocity: VelocityFn, x: torch.Tensor, tau: float, tau_next: float, v0: torch.Tensor
+) -> torch.Tensor:
+    h = tau_next - tau
+    v1 = velocity(x + h * v0, tau_next, 1)
+    return x + (0.5 * h) * (v0 + v1)
+
+
+@dataclass(frozen=True)
+class Solver:
+    """A fixed-grid solver: ``step(velocity, x, tau, tau_next, v0)`` given the first evaluation ``v0``,
+    its evaluations per step, and whether its last step is an Euler step."""
+
+    step: Callable[[VelocityFn, torch.Tensor, float, float, torch.Tensor], torch.Tensor]
+    evaluations: int
+    euler_last: bool = False
+
+
+#: The solvers by name (the first is the default).
+SOLVER_TABLE: dict[str, Solver] = {
+    "euler": Solver(_euler, 1),
+    "midpoint": Solver(_midpoint, 2),
+    "heun": Solver(_heun, 2, euler_last=True),
+}
+SOLVERS = tuple(SOLVER_TABLE)
+
+
+def _solver(name: str, is_last: bool) -> Solver:
+    check_solver(name)
+    solver = SOLVER_TABLE[name]
+    return SOLVER_TABLE["euler"] if is_last and solver.euler_last else solver
 
 
 def evaluations_per_step(solver: str, is_last: bool = False) -> int:
     """Network evaluations one step of ``solver`` makes (Heun's last step: 1)."""
-    check_solver(solver)
-    if solver == "euler" or (solver == "heun" and is_last):
-        return 1
-    return 2
+    return _solver(solver, is_last).evaluations
 
 
 def check_solver(solver: str) -> None:
-    if solver not in SOLVERS:
+    if solver not in SOLVER_TABLE:
         raise GenerativeConfigError(f"unknown ODE solver {solver!r}; use one of {SOLVERS}")
 
 
@@ -57,14 +101,4 @@ def solver_step(
     Returns:
         state at ``tau_next``.
     """
-    check_solver(solver)
-    h = tau_next - tau
-    v0 = velocity(x, tau, 0)
-    if solver == "euler" or (solver == "heun" and is_last):
-        return x + h * v0
-    if solver == "midpoint":
-        x_mid = x + (0.5 * h) * v0
-        return x + h * velocity(x_mid, tau + 0.5 * h, 1)
-    x_pred = x + h * v0
-    v1 = velocity(x_pred, tau_next, 1)
-    return x + (0.5 * h) * (v0 + v1)
+    return _solver(solver, is_last).step(velocity, x, tau, tau_next, velocity(x, tau, 0))
