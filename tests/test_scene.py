@@ -233,3 +233,12 @@ def test_semantic_features_come_from_the_text_encoder(tmp_path):
     np.testing.assert_array_equal(back.semantic, scene_in.semantic)
     batch = collate_scene_inputs([scene_in, back])
     assert batch.semantic.shape == (2, 256, enc.dim) and batch.mask.all()
+
+
+def test_scene_picture_is_written(tmp_path):
+    from hoisynth.scene.plot import plot_scene
+
+    path = plot_scene(
+        sample_scene(4), tmp_path / "scene.png", [np.array([[0, 0, 0], [0, 0.3, 0.3]])]
+    )
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
