@@ -40,7 +40,7 @@ def baseline_config() -> ReconstructConfig:
     from hoisynth.reconstruct.transitions import TransitionConfig
 
     return ReconstructConfig(
-        transitions=TransitionConfig(method="paper"),
+        transitions=TransitionConfig(method="paper", persist=3),
         align=AlignConfig(paper_contacts=True),
         align_moves="object",
         carry="wrist",

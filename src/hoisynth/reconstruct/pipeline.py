@@ -20,8 +20,8 @@ from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.geometry.sdf_grid import SDFGrid
 from hoisynth.hands.base import HandModel
 from hoisynth.reconstruct.align import AlignConfig, AlignResult, align_grasp, merge_alignments
-from hoisynth.reconstruct.carry import Hold, carry_object
-from hoisynth.reconstruct.fit import FitConfig, HandFit, fit_hand
+from hoisynth.reconstruct.carry import Hold, carry_object, rigid_motion
+from hoisynth.reconstruct.fit import PALM_KEYPOINTS, FitConfig, HandFit, fit_hand
 from hoisynth.reconstruct.tracks import TrackSequence
 from hoisynth.reconstruct.transitions import TransitionConfig, detect_grasp, detect_release
 
@@ -127,11 +127,21 @@ def _tip_distances(
     return _sdf(sdf, _object_local(joints[:, list(TIP_KEYPOINTS)], rot, pos))
 
 
-def _held_trajectory(rot0: np.ndarray, pos0: np.ndarray, wr: np.ndarray, wp: np.ndarray, g: int):
-    """Object poses if the hand (wr, wp) held it fixed from frame g (pose rot0/pos0 at g)."""
-    rel_r = wr[g].T @ rot0
-    rel_p = wr[g].T @ (pos0 - wp[g])
-    return wr @ rel_r, wp + np.einsum("tij,j->ti", wr, rel_p)
+def _held_trajectory(rot0: np.ndarray, pos0: np.ndarray, wr: np.ndarray, wp: np.ndarray, g: int,
+                     joints: np.ndarray | None = None):  # fmt: skip
+    """Object poses if the hand held it fixed from frame g (pose rot0/pos0 at g): moved by the
+    Kabsch motion of the palm keypoints (``joints`` (T, 21, 3); robust to one bad wrist frame,
+    blind to the fingers opening), else fixed in the wrist frame (wr, wp)."""
+    if joints is None:
+        rel_r = wr[g].T @ rot0
+        rel_p = wr[g].T @ (pos0 - wp[g])
+        return wr @ rel_r, wp + np.einsum("tij,j->ti", wr, rel_p)
+    palm = joints[:, list(PALM_KEYPOINTS)]
+    rot, pos = np.empty((len(joints), 3, 3)), np.empty((len(joints), 3))
+    for t in range(len(joints)):
+        r, d = rigid_motion(palm[g], palm[t])
+        rot[t], pos[t] = r @ rot0, r @ pos0 + d
+    return rot, pos
 
 
 def _lowest_points(mesh: ObjectMesh, count: int = 256) -> np.ndarray:
@@ -233,9 +243,10 @@ def reconstruct(
         if given:
             held_r, held_p = obj_r, obj_p
         else:
-            held_r, held_p = _held_trajectory(obj_r[g], obj_p[g], wr[s], wp[s], g)
+            palm = fits[s].joints if config.carry == "keypoints" else None
+            held_r, held_p = _held_trajectory(obj_r[g], obj_p[g], wr[s], wp[s], g, palm)
         bottom = (np.einsum("tij,vj->tvi", held_r, low) + held_p[:, None])[..., 2].min(1)
-        supported = np.abs(bottom - rest_bottom) <= config.support_tolerance
+        supported = bottom - rest_bottom <= config.support_tolerance  # on (or, mis-tracked, in) it
         if other_from is not None:
             supported[other_from:] = True
         tips = _tip_distances(sdf, fits[s].joints, held_r, held_p)

@@ -98,7 +98,7 @@ class TransitionConfig:
     release_distance: float = 0.02
     min_fingertips: int = 3
     min_hold_s: float = 0.5
-    persist: int = 3
+    persist: int = 5
 
 
 def wrist_speed(positions: np.ndarray, fps: float, sigma: float = 2.0) -> np.ndarray:
@@ -247,7 +247,9 @@ def detect_release(
         tips_in_hand: (T, 5, 3) fingertips in the wrist frame, optional: the hand also counts
             as open when they move ``shape_rise`` from where they were at the grasp.
         supported: (T,) bool, optional: frames where the object, carried by this hand, would
-            rest on the table; used when no opening is seen (``leave_distance``).
+            rest on the table; used when no opening is seen (``leave_distance``): the release
+            is then the last stop (a speed minimum within +-0.15 s, at most 0.3 of the speed
+            the hand reaches within the next second) on the table that the wrist leaves.
     """
     half = max(1, int(round(config.window_s * fps / 2)))
     first = grasp + max(1, int(round(config.min_hold_s * fps)))
@@ -266,7 +268,8 @@ def detect_release(
             if u < first:
                 break
             away = np.linalg.norm(p[u:] - p[u], axis=1).max()
-            if supported[u] and away >= config.leave_distance:
+            after = speed[u : u + 2 * half].max()  # a stop: the hand then speeds up well
+            if supported[u] and away >= config.leave_distance and speed[u] <= 0.3 * after:
                 t = int(u)
                 while (
                     t + 1 < len(speed) and speed[t + 1] <= speed[u] + config.release_still_tolerance
