@@ -127,6 +127,7 @@ def refine_contacts(
     config: RefineConfig | None = None,
     sdf=None,  # noqa: ANN001 - optional SDFGrid of ``mesh`` in its own frame
     holders: tuple[str, ...] | None = None,
+    vertices: dict[str, torch.Tensor] | None = None,
 ) -> HOISequence:
     """A copy of ``seq`` with hand translations refined (see the module docstring).
 
@@ -140,6 +141,8 @@ def refine_contacts(
         holders: the hands that hold the object (e.g. both, when the text says so): each of them
             within ``reach`` is pulled onto it where it needs support. None: the nearest hand,
             where no hand touches.
+        vertices: side -> (T, V, 3) posed world vertices of ``seq``'s hands, when the caller
+            has them (else the hands are posed here).
     """
     from hoisynth.geometry.smoothing import gaussian_smooth
 
@@ -155,9 +158,11 @@ def refine_contacts(
     moved[: max(int(grasp_frame), 0)] = False
     offsets = {s: np.zeros((seq.num_frames, 3)) for s in sides}
     # One forward pass: a change of translation moves every vertex by the same vector.
-    outputs = seq.hand_outputs(hand_model)
+    if vertices is None:
+        outputs = seq.hand_outputs(hand_model)
+        vertices = {s: outputs[s].vertices.detach() for s in sides}
     stride = max(int(cfg.vertex_stride), 1)
-    base = {s: outputs[s].vertices.detach()[:, ::stride].float().contiguous() for s in sides}
+    base = {s: torch.as_tensor(vertices[s])[:, ::stride].float().contiguous() for s in sides}
     # Ask the subsample for the full count: then the whole mesh surely has it.
     needed = max(int(cfg.contact_vertices), 1)
     passes = max(int(cfg.passes), 1)

@@ -79,6 +79,8 @@ class BenchmarkModel:
         guidance_scale: classifier-free guidance scale (None: the model's default).
         refine: apply the contact refinement (:mod:`hoisynth.refine`); ``raw`` in a spec
             turns it off to score the network's own output.
+        track: make the object track consistent with contact (:mod:`hoisynth.refine_track`);
+            ``notrack`` (or ``raw``) in a spec turns it off.
     """
 
     name: str
@@ -88,10 +90,11 @@ class BenchmarkModel:
     steps: int | None = None
     refine: bool = True
     guidance_scale: float | None = None
+    track: bool = True
 
     @classmethod
     def parse(cls, spec: str) -> BenchmarkModel:
-        """``NAME=PATH`` with optional ``,guided``, ``,raw``, ``,sampler=S``, ``,steps=K``,
+        """``NAME=PATH`` with optional ``,guided``, ``,raw``, ``,notrack``, ``,sampler=S``, ``,steps=K``,
         ``,cfg=G`` (classifier-free guidance scale)."""
         if "=" not in spec:
             raise EvaluationError(
@@ -106,6 +109,9 @@ class BenchmarkModel:
                 kwargs["grasp_guidance"] = True
             elif key == "raw":
                 kwargs["refine"] = False
+                kwargs["track"] = False
+            elif key == "notrack":
+                kwargs["track"] = False
             elif key == "sampler" and value:
                 kwargs["sampler"] = value
             elif key == "steps" and value.isdigit():
@@ -114,7 +120,7 @@ class BenchmarkModel:
                 kwargs["guidance_scale"] = float(value)
             else:
                 raise EvaluationError(
-                    f"unknown option {opt!r} in model spec {spec!r}; use guided, raw, sampler=S, steps=K, cfg=G"
+                    f"unknown option {opt!r} in model spec {spec!r}; use guided, raw, notrack, sampler=S, steps=K, cfg=G"
                 )
         if not name.strip() or not path.strip():
             raise EvaluationError(f"model spec {spec!r} needs a name and a path: NAME=PATH")
@@ -287,6 +293,7 @@ def run_benchmark(
             sampler=model.sampler,
             steps=model.steps,
             refine_contacts=model.refine,
+            contact_track=model.track,
             guidance_scale=model.guidance_scale,
         )
         rep_rows: list[dict[str, Summary]] = []
@@ -458,6 +465,12 @@ def save_benchmark(report: EvalReport, out: str | Path, command: str | None = No
         f"protocols {', '.join(protocols)}"
         f"{' (IV by surface-shell voxels)' if meta.get('shell_voxels') else ''}.\n"
     )
+    from hoisynth.eval.functional import FUNCTIONAL_TABLE
+
+    functional = [k for k in FUNCTIONAL_TABLE if any(k in r for r in report.rows.values())]
+    if functional:
+        text += "\nFunctional checks (`hoisynth/eval/functional.py`):\n\n"
+        text += report.to_markdown(functional)
     atomic_write_text(paths[0], text)
     table = {
         name: {

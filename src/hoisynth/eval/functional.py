@@ -54,7 +54,9 @@ import torch
 from hoisynth.errors import EvaluationError
 
 __all__ = [
+    "FUNCTIONAL_INFO",
     "FUNCTIONAL_KEYS",
+    "FUNCTIONAL_TABLE",
     "FunctionalConfig",
     "FunctionalMetrics",
     "contact_order",
@@ -76,6 +78,39 @@ FUNCTIONAL_KEYS: tuple[str, ...] = (
     "end_height_m", "put_down_ok", "shake_oscillations", "shake_ok", "pour_tilt_deg", "pour_ok",
     "handover_displacement_m", "handover_ok", "pass_ok", "action_check_ok",
 )  # fmt: skip
+
+
+#: The columns of the benchmark's functional table.
+FUNCTIONAL_TABLE: tuple[str, ...] = (
+    "unsupported_ok", "unsupported_max_speed", "floating_frames", "pre_contact_displacement_m",
+    "join_jump_m", "table_penetration_mm", "hand_hand_penetration_mm", "put_down_ok",
+    "action_check_ok", "shake_ok", "pour_ok", "handover_ok", "pass_ok",
+)  # fmt: skip
+
+#: key -> (column label, unit, which way is better) for the report tables.
+FUNCTIONAL_INFO: dict[str, tuple[str, str, str]] = {
+    "unsupported_moving_frames": ("moved w/o hand", "frames", "lower"),
+    "unsupported_max_speed": ("speed w/o hand", "m/s", "lower"),
+    "unsupported_ok": ("held when moved", "ratio", "higher"),
+    "floating_frames": ("floating", "frames", "lower"),
+    "pre_contact_displacement_m": ("moved before contact", "m", "lower"),
+    "join_jump_m": ("jump at join", "m/frame", "lower"),
+    "max_object_step_m": ("max object step", "m/frame", "lower"),
+    "table_penetration_mm": ("hand-table", "mm", "lower"),
+    "right_table_penetration_mm": ("R hand-table", "mm", "lower"),
+    "left_table_penetration_mm": ("L hand-table", "mm", "lower"),
+    "hand_hand_penetration_mm": ("hand-hand", "mm", "lower"),
+    "end_height_m": ("end height", "m", "lower"),
+    "put_down_ok": ("put down", "ratio", "higher"),
+    "shake_oscillations": ("shakes", "count", "higher"),
+    "shake_ok": ("shake ok", "ratio", "higher"),
+    "pour_tilt_deg": ("pour tilt", "deg", "higher"),
+    "pour_ok": ("pour ok", "ratio", "higher"),
+    "handover_displacement_m": ("hand-over shift", "m", "higher"),
+    "handover_ok": ("hand-over ok", "ratio", "higher"),
+    "pass_ok": ("pass order ok", "ratio", "higher"),
+    "action_check_ok": ("action check", "ratio", "higher"),
+}
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 import re
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from hoisynth.errors import HoisynthError
@@ -133,6 +133,8 @@ class ParaphraseResult:
         active_hands: per prompt, the hand(s) that hold the object after the grasp.
         action_accuracy: share of prompts whose motion is recognized as the prompt's action.
         hands_accuracy: share of the prompts naming hands whose named hands act.
+        functional: per prompt, the functional checks of its motion
+            (:func:`hoisynth.eval.functional.functional_metrics`; empty when not asked for).
     """
 
     prompts: list[ParaphrasePrompt]
@@ -140,6 +142,23 @@ class ParaphraseResult:
     active_hands: list[str]
     action_accuracy: float
     hands_accuracy: float
+    functional: list[dict[str, float]] = field(default_factory=list)
+
+    def functional_summary(self) -> dict[str, float]:
+        """Mean of each functional check over the prompts it applies to (NaN ones left out),
+        and ``action_accuracy_<action>`` per action class."""
+        import numpy as np
+
+        out: dict[str, float] = {}
+        for key in self.functional[0] if self.functional else []:
+            vals = np.array([row[key] for row in self.functional], np.float64)
+            vals = vals[np.isfinite(vals)]
+            out[key] = float(vals.mean()) if vals.size else float("nan")
+        for action in sorted({p.action for p in self.prompts}):
+            hits = [r == p.action for r, p in zip(self.recognized, self.prompts, strict=True)
+                    if p.action == action]  # fmt: skip
+            out[f"action_accuracy_{action}"] = float(np.mean(hits))
+        return out
 
 
 def evaluate_paraphrases(
@@ -148,8 +167,11 @@ def evaluate_paraphrases(
     recognizer=None,  # noqa: ANN001 - ActionRecognizer (default: the shipped one)
     seed: int = 0,
     progress: bool = True,
+    config=None,  # noqa: ANN001 - GenerationConfig (default: the pipeline's defaults)
+    functional: bool = True,
 ) -> ParaphraseResult:
-    """Generate one motion per prompt (on its object) and read back its action and hands."""
+    """Generate one motion per prompt (on its object) and read back its action and hands, and
+    (``functional``) the functional checks of each motion with the prompt's text."""
     import numpy as np
     from tqdm import tqdm
 
@@ -157,11 +179,15 @@ def evaluate_paraphrases(
     from hoisynth.eval.recognition import embed_sequences, load_recognizer
 
     recognizer = recognizer or load_recognizer(DEFAULT_RECOGNIZER)
-    seqs, hands = [], []
+    from hoisynth.eval.functional import functional_metrics
+
+    seqs, hands, checks = [], [], []
     for k, prompt in enumerate(tqdm(prompts, desc="paraphrases", disable=not progress)):
-        seq = pipe.generate(prompt.text, prompt.object, 1, seed + k)[0]
+        seq = pipe.generate(prompt.text, prompt.object, 1, seed + k, config)[0]
         seqs.append(seq)
         hands.append(pipe.summarize([seq])[0]["active_hands"])
+        if functional:
+            checks.append(functional_metrics(seq, pipe.hand_model, prompt.text).values())
     _, logits = embed_sequences(recognizer, seqs, pipe.hand_model)
     recognized = [recognizer.classes[i] for i in np.asarray(logits).argmax(1)]
     named = [(p.hands, h) for p, h in zip(prompts, hands, strict=True) if p.hands != "none"]
@@ -175,4 +201,5 @@ def evaluate_paraphrases(
         hands_accuracy=float(np.mean([want == got for want, got in named]))
         if named
         else float("nan"),
+        functional=checks,
     )

@@ -35,6 +35,7 @@ from scipy import stats
 from hoisynth._io import atomic_write_text
 from hoisynth.errors import EvaluationError
 from hoisynth.eval.controllability import prompt_of, text_controllability
+from hoisynth.eval.functional import FUNCTIONAL_INFO, functional_metrics
 from hoisynth.eval.motion import (
     MotionTrajectories,
     SequenceMotionMetrics,
@@ -112,6 +113,10 @@ for _protocol in PROTOCOLS.values():
     for _m in _protocol.metrics:
         METRICS.setdefault(_m.key, MetricInfo(_m.label, _m.unit, _m.better, _m.source))
 
+# The functional checks (hoisynth.eval.functional): "unsupported_ok", "hand_hand_penetration_mm", ...
+for _key, (_label, _unit, _better) in FUNCTIONAL_INFO.items():
+    METRICS.setdefault(_key, MetricInfo(_label, _unit, _better, "hoisynth.eval.functional"))
+
 #: The metrics computed on action-recognizer embeddings (:mod:`hoisynth.eval.feature_metrics`).
 FEATURE_METRIC_KEYS: tuple[str, ...] = ("ar", "fid", "kid", "div", "mm")
 
@@ -184,6 +189,7 @@ class EvalConfig:
         protocols: named protocols whose columns are added (:mod:`hoisynth.eval.protocols`;
             ``"hoisynth"``, the default physical metrics, adds none).
         shell_voxels: the protocols' IV by the released DiffH2O code's surface-shell voxels.
+        functional: add the functional checks (:mod:`hoisynth.eval.functional`).
     """
 
     physical: PhysicalConfig = field(default_factory=PhysicalConfig)
@@ -195,6 +201,7 @@ class EvalConfig:
     seed: int = 0
     protocols: tuple[str, ...] = ("hoisynth",)
     shell_voxels: bool = False
+    functional: bool = True
 
 
 @dataclass
@@ -240,6 +247,8 @@ def evaluate_sequence(
     phys.extra.update(
         protocol_metrics(seq, hand_model, cfg.protocols, cfg.physical, phys, None, cfg.shell_voxels)
     )
+    if cfg.functional:
+        phys.extra.update(functional_metrics(seq, hand_model).values())
     traj = motion_trajectories(seq, hand_model)
     active = active_hands(
         phys.in_contact(), phys.frames, phys.interaction_start, cfg.active_min_fraction

@@ -26,6 +26,10 @@ class GenerationConfig:
         refine_contacts: with ``postprocess``, also refine hand translations so that hands do
             not sink into the object and the nearest hand touches it while it moves
             (:func:`hoisynth.refine.refine_contacts`).
+        contact_track: with ``postprocess``, make the object track consistent with contact:
+            static until a hand holds it, carried rigidly by the holding hand(s), put down on
+            the table, hands above the table and apart
+            (:func:`hoisynth.refine_track.consistent_track`).
     """
 
     sampler: str | None = None
@@ -38,3 +42,4 @@ class GenerationConfig:
     num_frames: int | None = None
     postprocess: bool = True
     refine_contacts: bool = True
+    contact_track: bool = True

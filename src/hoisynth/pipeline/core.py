@@ -437,7 +437,7 @@ class HOIPipeline:
         seconds = time.perf_counter() - t0
         out = []
         sdf = None
-        if cfg.postprocess and cfg.refine_contacts:  # one grid for all samples
+        if cfg.postprocess and (cfg.refine_contacts or cfg.contact_track):  # one grid for all
             sdf = self.object_sdf(res.mesh)
         # A text naming both hands has both hold the object; else the nearest one does.
         holders = ("right", "left") if parse_prompt(text).hands == "both" else None
@@ -453,6 +453,11 @@ class HOIPipeline:
             guidance_scale=self.resolve_guidance(cfg),
             join=res.join,
             grasp_guidance=grasp_reference is not None,
+            postprocess={
+                "light": cfg.postprocess,
+                "refine_contacts": cfg.postprocess and cfg.refine_contacts,
+                "contact_track": cfg.postprocess and cfg.contact_track,
+            },
         )
         for b in range(num_samples):
             seq = self._decode(
@@ -532,5 +537,9 @@ class HOIPipeline:
                 from hoisynth.refine import refine_contacts
 
                 seq = refine_contacts(seq, mesh, self.hand_model, n_g - 1, sdf=sdf, holders=holders)
+            if cfg.contact_track:
+                from hoisynth.refine_track import consistent_track
+
+                seq = consistent_track(seq, mesh, self.hand_model, n_g - 1, text, sdf)
         seq.validate()
         return seq
