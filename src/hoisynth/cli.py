@@ -1015,6 +1015,14 @@ def generate(
             help="Contact refinement: hands out of and onto the object (with --postprocess).",
         ),
     ] = True,
+    contact_track: Annotated[
+        bool,
+        typer.Option(
+            "--contact-track/--no-contact-track",
+            help="Object moves only with the hand(s) holding it, put down on the table, hands "
+            "above the table and apart (with --postprocess).",
+        ),
+    ] = True,
     html: Annotated[bool, typer.Option(help="Also write a viewer page (index.html).")] = True,
     threads: Annotated[
         int | None,
@@ -1078,7 +1086,7 @@ def generate(
     config = GenerationConfig(
         sampler=sampler, steps=steps, guidance_scale=guidance_scale, join=join,
         grasp_guidance_scale=grasp_guidance_scale, num_frames=frames,
-        postprocess=postprocess, refine_contacts=refine,
+        postprocess=postprocess, refine_contacts=refine, contact_track=contact_track,
     )  # fmt: skip
     results = []
     with _progress_bar(len(jobs) * num_samples, "generating", unit="sample") as bar:
