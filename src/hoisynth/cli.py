@@ -633,6 +633,13 @@ def export_html_cmd(
     typer.echo(f"wrote {path}")
 
 
+PhysicsOption = Annotated[
+    str | None,
+    typer.Option(help="Also simulate on robot hands: comma-separated, e.g. allegro,shadow."),
+]
+PhysicsTrialsOption = Annotated[int, typer.Option(help="Simulation trials per sequence.")]
+
+
 @app.command("eval")
 @user_errors
 def eval_cmd(
@@ -647,13 +654,17 @@ def eval_cmd(
     mano_dir: ManoDirOption = None,
     protocol: ProtocolOption = None,
     shell_voxels: ShellVoxelsOption = False,
+    physics: PhysicsOption = None,
+    physics_trials: PhysicsTrialsOption = 10,
 ) -> None:
     """Physical, motion and text-controllability metrics of a folder of sequences."""
     _check_output_file(out)
     from hoisynth.eval import evaluate_folder
     from hoisynth.eval.protocols import check_shell_voxels, parse_protocols
     from hoisynth.eval.report import EvalConfig
+    from hoisynth.sim.evaluate import add_physics_columns, parse_robots
 
+    robots = parse_robots(physics)
     protocols = parse_protocols(protocol)
     check_shell_voxels(protocols, shell_voxels)
     report = evaluate_folder(
@@ -663,6 +674,9 @@ def eval_cmd(
         config=EvalConfig(protocols=protocols, shell_voxels=shell_voxels),
         mano_dir=mano_dir,
     )
+    for row, folder in (("reference", reference), ("generated", generated)):
+        if robots and folder is not None and row in report.rows:
+            add_physics_columns(report, row, folder, robots, physics_trials, progress=True)
     report.save(out)
     typer.echo(report.to_markdown())
 
@@ -699,10 +713,15 @@ def benchmark(
     mano_dir: ManoDirOption = None,
     protocol: ProtocolOption = None,
     shell_voxels: ShellVoxelsOption = False,
+    physics: PhysicsOption = None,
+    physics_trials: PhysicsTrialsOption = 10,
 ) -> None:
     """Paper-style table: ground truth and models (AR, FID, KID, DIV, MM, physics, motion)."""
     _check_output_file(out)
     from hoisynth.eval.protocols import check_shell_voxels, parse_protocols
+    from hoisynth.sim.evaluate import parse_robots
+
+    robots = tuple(parse_robots(physics))
 
     protocols = parse_protocols(protocol)
     check_shell_voxels(protocols, shell_voxels)
@@ -738,6 +757,8 @@ def benchmark(
         workers=workers,
         hand_model=_check_hand_name(hand_model),
         mano_dir=None if mano_dir is None else str(mano_dir),
+        physics=robots,
+        physics_trials=physics_trials,
     )
     report = run_benchmark(data, models, cfg)
     command = "hoisynth " + " ".join(shlex.quote(a) for a in sys.argv[1:])

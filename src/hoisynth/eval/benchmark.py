@@ -145,6 +145,9 @@ class BenchmarkConfig:
         hand_model: hand model the dataset and the models must use (None: the dataset's, see
             its index; each model folder's ``model.json`` must agree).
         mano_dir: MANO folder for MANO data and models (None: ``$HOISYNTH_MANO_DIR``).
+        physics: robots to simulate every row's motions on (``hoisynth.sim.evaluate``: SR,
+            SR lift, HT, HT share per robot; first repetition only); empty for none.
+        physics_trials: simulation trials per sequence.
     """
 
     split: str = "test"
@@ -160,6 +163,8 @@ class BenchmarkConfig:
     workers: int = 1
     hand_model: str | None = None
     mano_dir: str | None = None
+    physics: tuple[str, ...] = ()
+    physics_trials: int = 10
 
 
 DEFAULT_RECOGNIZER = Path(__file__).resolve().parents[1] / "assets" / "recognizers" / "hands_object"
@@ -286,6 +291,11 @@ def run_benchmark(
     feats, pred, labels = _feature_summary(recognizer, gt, actions, ref_emb, cfg, hand)
     rows["ground truth"].update({k: summarize([v]) for k, v in feats.items()})
     per_action["ground truth"] = _per_action(pred, labels, recognizer.classes)
+    if cfg.physics:
+        from hoisynth.sim.evaluate import physics_columns
+
+        sim_rows, _ = physics_columns(gt, cfg.physics, cfg.physics_trials, cfg.seed, progress)
+        rows["ground truth"].update(sim_rows)
 
     for model in models:
         pipe = pipes[model.name]
@@ -344,7 +354,15 @@ def run_benchmark(
             if rep == 0:
                 records = report.per_sequence[model.name]
                 per_action[model.name] = _per_action(pred, labels, recognizer.classes)
+                if cfg.physics:
+                    from hoisynth.sim.evaluate import physics_columns
+
+                    sim_rows, _ = physics_columns(
+                        seqs, cfg.physics, cfg.physics_trials, cfg.seed, progress
+                    )
         rows[model.name] = _combine(rep_rows, rep_feats)
+        if cfg.physics:
+            rows[model.name].update(sim_rows)
         per_seq[model.name] = records
     meta = {
         "dataset": str(directory),
@@ -364,6 +382,7 @@ def run_benchmark(
         "seed": cfg.seed,
         "workers": cfg.workers,
         "hand_model": hand_name,
+        "physics": {"robots": list(cfg.physics), "trials": cfg.physics_trials},
         "seconds_total": round(time.perf_counter() - t_start, 1),
         "seconds_eval_per_gt_sequence": round(gt_eval_seconds / max(len(gt), 1), 3),
     }
@@ -471,6 +490,18 @@ def save_benchmark(report: EvalReport, out: str | Path, command: str | None = No
     if functional:
         text += "\nFunctional checks (`hoisynth/eval/functional.py`):\n\n"
         text += report.to_markdown(functional)
+    robots = (meta.get("physics") or {}).get("robots") or []
+    if robots:
+        from hoisynth.sim.evaluate import PHYSICS_COLUMNS, register_metrics
+
+        register_metrics(robots)
+        physics = [f"{c}_{r}" for r in robots for c in PHYSICS_COLUMNS]
+        text += (
+            f"\nPhysics (`hoisynth/sim`, MuJoCo, {meta['physics']['trials']} trials per "
+            "sequence; SR strict, SR lift = FlowHOI Eq. S11, HT over successes, HT share of "
+            "the holding window; docs/physics.md):\n\n"
+        )
+        text += report.to_markdown(physics)
     atomic_write_text(paths[0], text)
     table = {
         name: {

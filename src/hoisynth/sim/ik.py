@@ -71,7 +71,13 @@ def quat_of(rot: np.ndarray) -> np.ndarray:
 class FrameIK:
     """IK model and solver for one robot hand (one side)."""
 
-    def __init__(self, robot: RobotHand, vertices: np.ndarray | None, weights: IKWeights):
+    def __init__(
+        self,
+        robot: RobotHand,
+        vertices: np.ndarray | None,
+        weights: IKWeights,
+        parts: list[np.ndarray] | None = None,
+    ):
         self.robot, self.w = robot, weights
         spec = kinematic_spec(robot)
         for g in spec.geoms:
@@ -81,11 +87,14 @@ class FrameIK:
         self.with_object = vertices is not None
         if self.with_object:
             body = spec.worldbody.add_body(name="ik_object", mocap=True)
-            spec.add_mesh(name="ik_object", uservert=np.asarray(vertices, float).ravel().tolist())
-            body.add_geom(
-                name="ik_object", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="ik_object",
-                contype=0, conaffinity=1, margin=weights.probe, group=5,
-            )  # fmt: skip
+            shapes = [vertices] if not parts else parts
+            for k, pts in enumerate(shapes):
+                name = "ik_object" if k == 0 else f"ik_object{k}"
+                spec.add_mesh(name=name, uservert=np.asarray(pts, float).ravel().tolist())
+                body.add_geom(
+                    name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name,
+                    contype=0, conaffinity=1, margin=weights.probe, group=5,
+                )  # fmt: skip
             spec.worldbody.add_geom(
                 name="ik_table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[2, 2, 0.05],
                 pos=[0, 0, -0.05], contype=0, conaffinity=1, margin=weights.probe, group=5,
@@ -113,6 +122,7 @@ class FrameIK:
             self.mocap = int(m.body_mocapid[m.body("ik_object").id])
             self.object_geom = m.geom("ik_object").id
             self.table_geom = m.geom("ik_table").id
+            self.is_object = m.geom_bodyid == m.body("ik_object").id
             tip_of_body = {m.body(t.body).id: k for k, t in enumerate(robot.tips)}
             self.pad_of = np.array([tip_of_body.get(int(m.geom_bodyid[g]), -1)
                                     for g in range(m.ngeom)])  # fmt: skip
@@ -155,7 +165,7 @@ class FrameIK:
         for c in d.contact[: d.ncon]:
             g1, g2 = int(c.geom[0]), int(c.geom[1])
             n = np.asarray(c.frame[:3])  # from geom1 to geom2
-            if g1 in (self.object_geom, self.table_geom):
+            if g1 == self.table_geom or self.is_object[g1]:
                 out.append((g2, float(c.dist), np.asarray(c.pos), n, g1))
             else:
                 out.append((g1, float(c.dist), np.asarray(c.pos), -n, g2))
@@ -192,7 +202,7 @@ class FrameIK:
             jacs.append(w.couple * (sel[a] - sel[b])[None])
         for geom, dist, point, normal, other in pairs:
             want = w.clearance
-            if other == self.object_geom and self.pad_of[geom] >= 0:
+            if self.is_object[other] and self.pad_of[geom] >= 0:
                 want = min(want, -self.sink[self.pad_of[geom]])
             if dist >= want:
                 continue

@@ -4,6 +4,13 @@
 and picks the hands to simulate: every present hand that comes within ``near`` (3 cm) of the object
 surface at some frame (handovers name one hand but use both). A sequence with no such hand is
 still returned (``sides`` empty); it fails every trial.
+
+It also measures the human contacts the retargeting copies (:class:`FingerContacts`): per frame
+and finger, the skin of the finger's distal segment (mesh vertices skinned mostly to the distal
+joint) closest to the object surface, the surface point it is closest to and the surface normal
+there. Keypoints alone do not say where a finger touches: a fingertip keypoint sits inside the
+finger, 1 to 1.5 cm from the pad, and the closest surface point to it can be on another face
+(a thumb on a cylinder's side whose tip keypoint is nearer the top face).
 """
 
 from __future__ import annotations
@@ -16,7 +23,28 @@ import numpy as np
 from hoisynth.data.sequence import HOISequence
 from hoisynth.errors import HoisynthError
 
-__all__ = ["HumanMotion", "human_motion", "load_sequence"]
+__all__ = ["FingerContacts", "HumanMotion", "human_motion", "load_sequence"]
+
+#: Finger order of :class:`FingerContacts` (the fingertip keypoints are 4, 8, 12, 16, 20).
+FINGER_ORDER: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
+
+
+@dataclass
+class FingerContacts:
+    """Where one hand's distal finger segments are closest to the object (T frames, 5 fingers).
+
+    Attributes:
+        distance: (T, 5) skin-to-surface distance (metres; negative inside; inf when far).
+        point: (T, 5, 3) closest surface point, object frame.
+        normal: (T, 5, 3) outward surface normal there, object frame.
+    """
+
+    distance: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
+
+    def scaled(self, scale: float) -> FingerContacts:
+        return FingerContacts(self.distance * scale, self.point * scale, self.normal)
 
 
 @dataclass
@@ -31,6 +59,10 @@ class HumanMotion:
         vertices: (V, 3) object mesh in the object frame; faces: (F, 3).
         sides: the hands to simulate (see the module docstring).
         action: the sequence's action label (or "").
+        contacts: side -> :class:`FingerContacts` of every present hand (None: not measured).
+        object_name: the sequence's object name.
+        parts: convex collision parts of the object (object frame), or None for its hull
+            (:func:`hoisynth.sim.decompose.collision_parts`).
     """
 
     fps: float
@@ -42,6 +74,9 @@ class HumanMotion:
     faces: np.ndarray
     sides: list[str]
     action: str = ""
+    contacts: dict[str, FingerContacts] | None = None
+    object_name: str = ""
+    parts: list[np.ndarray] | None = None
 
     @property
     def num_frames(self) -> int:
@@ -59,6 +94,11 @@ class HumanMotion:
             faces=self.faces,
             sides=list(self.sides),
             action=self.action,
+            contacts=None
+            if self.contacts is None
+            else {k: c.scaled(scale) for k, c in self.contacts.items()},
+            object_name=self.object_name,
+            parts=None if self.parts is None else [p * scale for p in self.parts],
         )
 
     def object_points_local(self, points: np.ndarray) -> np.ndarray:
@@ -91,16 +131,18 @@ def human_motion(
 
     from hoisynth.geometry import rotations
     from hoisynth.hands import create
+    from hoisynth.sim.decompose import collision_parts
 
     if seq.object_vertices is None:
         seq.embed_object_mesh()
     if not seq.present_sides:
         raise HoisynthError("the sequence has no hand; simulate a sequence with at least one hand")
     hand = create(seq.hand_model, mano_dir)
-    outs = seq.hand_outputs(hand, keypoints_only=True)
-    keypoints, wrist = {}, {}
+    outs = seq.hand_outputs(hand)
+    keypoints, wrist, skin = {}, {}, {}
     for side, out in outs.items():
         keypoints[side] = out.joints.detach().double().numpy()
+        skin[side] = out.vertices.detach().double().numpy()
         aa = torch.from_numpy(np.asarray(seq.hands[side].global_orient, np.float64))
         wrist[side] = rotations.axis_angle_to_matrix(aa).numpy()
     verts = np.asarray(seq.object_vertices, np.float64)
@@ -115,11 +157,17 @@ def human_motion(
         faces=faces,
         sides=[],
         action=str(seq.labels.get("action", "")),
+        object_name=str(seq.object_name or ""),
+        parts=collision_parts(str(seq.object_name or ""), verts, faces),
     )
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    motion.contacts = {
+        side: _finger_contacts(motion, mesh, skin[side], hand.model_data(side).skin_weights)
+        for side in skin
+    }
     if sides is not None:
         motion.sides = [s for s in sides if s in keypoints]
         return motion
-    mesh = trimesh.Trimesh(verts, faces, process=False)
     frames = np.arange(0, motion.num_frames, 2)
     for side, kp in keypoints.items():
         local = motion.object_points_local(kp)[frames].reshape(-1, 3)
@@ -127,3 +175,55 @@ def human_motion(
         if float(dist.min()) < near:
             motion.sides.append(side)
     return motion
+
+
+def _finger_contacts(  # noqa: ANN001
+    motion: HumanMotion,
+    mesh,
+    vertices: np.ndarray,
+    weights: np.ndarray,
+    reach: float = 0.03,
+    per_finger: int = 32,
+) -> FingerContacts:
+    """:class:`FingerContacts` of one hand from its skinned mesh ``vertices`` (T, V, 3)."""
+    import trimesh
+
+    from hoisynth.hands.openhand.skeleton import FINGER_JOINTS
+
+    T = vertices.shape[0]
+    ids = []
+    for finger in FINGER_ORDER:
+        w = np.asarray(weights)[:, FINGER_JOINTS[finger][2]]
+        sel = np.nonzero(w > 0.5)[0]
+        if sel.size < 5:
+            sel = np.argsort(-w)[:20]
+        ids.append(sel[np.linspace(0, sel.size - 1, min(per_finger, sel.size)).astype(int)])
+    counts = [len(i) for i in ids]
+    pts = motion.object_points_local(vertices[:, np.concatenate(ids)])  # (T, N, 3)
+    flat = pts.reshape(-1, 3)
+    center = mesh.bounding_sphere.primitive.center
+    radius = float(mesh.bounding_sphere.primitive.radius) + reach
+    cand = np.linalg.norm(flat - center, axis=1) < radius
+    dist = np.full(flat.shape[0], np.inf)
+    point = np.zeros_like(flat)
+    normal = np.zeros_like(flat)
+    if cand.any():
+        cp, d, tri = trimesh.proximity.closest_point(mesh, flat[cand])
+        nrm = mesh.face_normals[tri]
+        inside = np.einsum("ij,ij->i", flat[cand] - cp, nrm) < 0
+        dist[cand] = np.where(inside, -d, d)
+        point[cand], normal[cand] = cp, nrm
+    dist, point, normal = (a.reshape((T, -1) + a.shape[1:]) for a in (dist, point, normal))
+    out_d = np.zeros((T, 5))
+    out_p = np.zeros((T, 5, 3))
+    out_n = np.zeros((T, 5, 3))
+    start = 0
+    t = np.arange(T)
+    for k, n in enumerate(counts):
+        block = dist[:, start : start + n]
+        best = start + block.argmin(axis=1)
+        out_d[:, k] = dist[t, best]
+        out_p[:, k] = point[t, best]
+        out_n[:, k] = normal[t, best]
+        start += n
+    return FingerContacts(out_d, out_p, out_n)

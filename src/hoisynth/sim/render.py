@@ -44,7 +44,10 @@ def render_trial(
     scale = traj.world_scale
     robots = {s: load_robot(traj.robot, s) for s in traj.hands}
     names = {s: h.joint_names for s, h in traj.hands.items()}
-    scene = build_scene(robots, names, motion.vertices * scale, motion.faces, scale, config.scene)
+    parts = None if motion.parts is None else [p * scale for p in motion.parts]
+    scene = build_scene(
+        robots, names, motion.vertices * scale, motion.faces, scale, config.scene, parts
+    )
     m = scene.model
     m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), size[0])
     m.vis.global_.offheight = max(int(m.vis.global_.offheight), size[1])

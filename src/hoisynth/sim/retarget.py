@@ -12,7 +12,7 @@ The output :class:`Retargeting` holds, per side, a :class:`RobotTrajectory`. Fil
 ``world_scale``, ``fps``, ``sides`` (JSON list) and per side ``<side>_joint_names`` (J,) str,
 ``<side>_joints`` (T, J), ``<side>_root_pos`` (T, 3), ``<side>_root_quat`` (T, 4) (w, x, y, z),
 ``<side>_tip_error`` (T, K), ``<side>_target_error`` (T, K), ``<side>_penetration`` (T,),
-``<side>_wrist_error`` (T,). Lengths are robot-scale-world metres except the errors, which are
+``<side>_wrist_error`` (T,), ``<side>_touching`` (T, K) bool. Lengths are robot-scale-world metres except the errors, which are
 divided by ``world_scale`` back to the sequence's metres.
 """
 
@@ -40,16 +40,19 @@ class RetargetConfig:
 
     Attributes:
         world_scale: robot-scale world factor (None: the robot's default).
-        grip: inward push of contact-aware pad targets (0 disables the push; None disables
-            contact-aware targets altogether).
-        near: a human distal segment closer than this to the surface counts as touching.
+        grip: inward push of contact-aware pad targets (None disables contact-aware targets
+            altogether). Default 0: the pads aim at the surface and the simulator's grasp
+            controller squeezes; a target inside the object makes the first finger to arrive
+            strike it (11 N on a 30 g pyramid in a measured case) before the thumb opposes.
+        near: a human finger whose distal-segment skin is closer than this to the surface
+            touches it (see :mod:`hoisynth.sim.targets`).
         collide: clearance terms against the object and table.
         weights: solver weights (:class:`~hoisynth.sim.ik.IKWeights`).
     """
 
     world_scale: float | None = None
-    grip: float | None = 0.008
-    near: float = 0.015
+    grip: float | None = 0.0
+    near: float = 0.01
     collide: bool = True
     weights: IKWeights = field(default_factory=IKWeights)
 
@@ -69,6 +72,8 @@ class RobotTrajectory:
         penetration: (T,) deepest hand geom inside the object or table beyond what is allowed
             (pads may sink ``grip``), sequence metres, >= 0.
         wrist_error: (T,) palm orientation error against the mapped human wrist (radians).
+        touching: (T, K) the human finger matched to pad k touches the object (its target is
+            on the surface); the simulator's grasp controller closes such fingers to contact.
     """
 
     robot: str
@@ -81,6 +86,7 @@ class RobotTrajectory:
     target_error: np.ndarray
     penetration: np.ndarray
     wrist_error: np.ndarray
+    touching: np.ndarray | None = None
 
     def qpos(self) -> np.ndarray:
         """(T, 7 + J) kinematic-model qpos: root position, root quaternion, joints."""
@@ -124,6 +130,8 @@ class Retargeting:
             for key in ("joints", "root_pos", "root_quat", "tip_error", "target_error",
                         "penetration", "wrist_error"):  # fmt: skip
                 arrays[f"{side}_{key}"] = np.asarray(getattr(h, key))
+            if h.touching is not None:
+                arrays[f"{side}_touching"] = np.asarray(h.touching, bool)
         atomic_save_npz(path, **arrays)
 
     @classmethod
@@ -152,6 +160,7 @@ class Retargeting:
                             "wrist_error",
                         )
                     },
+                    touching=data.get(f"{s}_touching"),
                 )  # fmt: skip
                 for s in sides
             }
@@ -168,12 +177,13 @@ def retarget_hand(
     """Retarget one hand of an already world-scaled ``motion`` (``scale`` only for units)."""
     w = IKWeights(**vars(config.weights))
     w.clearance *= scale
-    ik = FrameIK(robot, motion.vertices if config.collide else None, w)
+    ik = FrameIK(robot, motion.vertices if config.collide else None, w, motion.parts)
     kp = motion.keypoints[side]
     T = kp.shape[0]
     if config.grip is None:
         targets = kp[:, robot.tip_keypoints]
         sink = np.zeros(targets.shape[:2])
+        touching = np.zeros(targets.shape[:2], bool)
     else:
         targets, touching = contact_targets(
             motion, side, robot.tip_keypoints, config.grip * scale, config.near * scale
@@ -205,7 +215,7 @@ def retarget_hand(
         worst = 0.0
         for geom, dist, _p, _n, other in pairs:
             pad = ik.pad_of[geom]
-            allow = sink[t, pad] if (other == ik.object_geom and pad >= 0) else 0.0
+            allow = sink[t, pad] if (ik.is_object[other] and pad >= 0) else 0.0
             worst = max(worst, -(dist + allow))
         pen[t] = worst
     return RobotTrajectory(
@@ -219,6 +229,7 @@ def retarget_hand(
         target_error=tgt_err / scale,
         penetration=pen / scale,
         wrist_error=rot_err,
+        touching=np.asarray(touching, bool),
     )
 
 

@@ -4,9 +4,13 @@ Per frame interval (1 / fps), the physics runs in chunks of ``control_every`` st
 chunk the mocap targets (root poses) and the finger position targets are interpolated between the
 two frames, and the grasp controller updates:
 
-- squeeze: while a finger touches the object, its closing joints' targets get an extra offset that
-  grows at ``squeeze_rate`` (rad/s) up to ``squeeze_max``; without contact it relaxes at the same
-  rate. This is the only feedback; it acts through the finger actuators like any controller would.
+- squeeze: while a finger touches the object, or the human finger it follows touches it in the
+  reference (its retargeted target is on the surface, so it should be in contact: it closes until
+  it is), its closing joints' targets get an extra offset that grows at ``squeeze_rate`` (rad/s)
+  up to ``squeeze_max``; otherwise it relaxes at the same rate. This is the only feedback; it acts
+  through the finger actuators like any controller would. A hand squeezes only while at least
+  ``min_fingers`` of its fingers touch the object (a single finger pressing pushes a light
+  object away before the others arrive).
 
 Domain randomisation per trial: trial 0 is nominal; trial k > 0 scales the object's sliding
 friction and mass (and inertia) by factors drawn uniformly from ``1 +- randomise`` with
@@ -38,6 +42,8 @@ class ControlConfig:
     squeeze_rate: float = 2.0
     squeeze_max: float = 0.6
     randomise: float = 0.2
+    close_to_contact: bool = True
+    min_fingers: int = 2
 
 
 @dataclass
@@ -130,11 +136,18 @@ def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale, on_frame
     # finger lookup: geom -> (hand, finger slot)
     finger_of = np.full(m.ngeom, -1)
     slots: list[tuple[int, list[int]]] = []
-    for k, h in enumerate(scene.hands):
-        for acts, geoms in h.fingers.values():
+    ref_touch = []  # per slot: (T,) the reference finger touches, or None
+    for k, (h, tr) in enumerate(zip(scene.hands, tracks, strict=True)):
+        tip_index = {tip.finger: j for j, tip in enumerate(h.robot.tips)}
+        for finger, (acts, geoms) in h.fingers.items():
             finger_of[geoms] = len(slots)
             slots.append((k, acts))
+            j = tip_index.get(finger)
+            ok = tr.touching is not None and j is not None and ctl.close_to_contact
+            ref_touch.append(np.asarray(tr.touching[:, j], bool) if ok else np.zeros(T, bool))
+    ref_touch = np.stack(ref_touch, 1) if ref_touch else np.zeros((T, 0), bool)
     squeeze = np.zeros(len(slots))
+    slot_hand = np.array([k for k, _a in slots], int)
 
     def set_targets(t0: int, t1: int, a: float) -> None:
         for h, tr in zip(scene.hands, tracks, strict=True):
@@ -186,8 +199,12 @@ def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale, on_frame
             mujoco.mj_step(m, d, nstep=chunk)
             hand, table, touching = contacts()
             step = ctl.squeeze_rate * dt_chunk
+            # a hand squeezes only once two of its fingers touch: one finger pressing alone
+            # pushes a light object away before the others arrive
+            formed = np.bincount(slot_hand[touching], minlength=H) >= ctl.min_fingers
+            grow = (touching | ref_touch[t]) & formed[slot_hand]
             squeeze[:] = np.where(
-                touching, np.minimum(squeeze + step, ctl.squeeze_max), np.maximum(squeeze - step, 0)
+                grow, np.minimum(squeeze + step, ctl.squeeze_max), np.maximum(squeeze - step, 0)
             )
             if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number or not np.isfinite(d.qpos).all():
                 unstable = True

@@ -2,9 +2,10 @@
 
 - Table: a 2 m x 2 m box with its top at z = 0 (a large table, so a knocked object is seen as
   displaced rather than lost off an edge).
-- Object: one free body with the object mesh as its geom. MuJoCo collides a mesh through its
-  convex hull, so a mug's handle hole or a torus's hole is filled (a known limitation; a convex
-  decomposition would fix it). Mass: ``density`` times the *real-size* mesh volume, clipped to
+- Object: one free body. MuJoCo collides a mesh through its convex hull, which fills a mug's
+  handle hole or cavity; built-in objects that are not convex therefore collide through their
+  shipped convex decomposition (:mod:`hoisynth.sim.decompose`: one convex mesh geom per part,
+  mass shared by part volume), other meshes through their hull. Mass: ``density`` times the *real-size* mesh volume, clipped to
   ``mass_range``; inertia from the (scaled) shape. Friction ``friction``, ``condim`` 4 (torsional).
 - Hands: each robot attached under the prefix ``<side>/``; its root has a free joint welded to a
   mocap body (``<side>/target``) that follows the retargeted root pose. The weld acts between the
@@ -86,6 +87,15 @@ def _object_mass(vertices: np.ndarray, faces: np.ndarray, scale: float, cfg: Sce
     return float(np.clip(cfg.density * volume, *cfg.mass_range))
 
 
+def _hull_volume(points: np.ndarray) -> float:
+    from scipy.spatial import ConvexHull
+
+    try:
+        return max(float(ConvexHull(points).volume), 1e-12)
+    except Exception:  # flat or degenerate part
+        return 1e-12
+
+
 def build_scene(
     robots: dict[str, RobotHand],
     joint_names: dict[str, list[str]],
@@ -93,10 +103,12 @@ def build_scene(
     faces: np.ndarray,
     world_scale: float,
     cfg: SceneConfig,
+    parts: list[np.ndarray] | None = None,
 ) -> Scene:
     """Compile the scene for the hands in ``robots`` (side -> robot) and the scaled object mesh.
 
-    ``joint_names`` gives, per side, the order of the trajectory's joint vector.
+    ``joint_names`` gives, per side, the order of the trajectory's joint vector; ``parts`` are
+    convex parts (scaled, object frame) to collide instead of the mesh's hull.
     """
     s = mujoco.MjSpec()
     s.option.timestep = cfg.timestep
@@ -113,12 +125,17 @@ def build_scene(
     mass = _object_mass(vertices, faces, world_scale, cfg)
     body = s.worldbody.add_body(name="object")
     body.add_freejoint(name="object")
-    s.add_mesh(name="object", uservert=np.asarray(vertices, float).ravel().tolist())
-    body.add_geom(
-        name="object", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object", mass=mass,
-        friction=[cfg.friction, 0.01, 0.0001], condim=4, rgba=[0.2, 0.6, 0.9, 1],
-        contype=1, conaffinity=3,
-    )  # fmt: skip
+    shapes = [np.asarray(vertices, float)] if not parts else [np.asarray(p, float) for p in parts]
+    weights = np.array([_hull_volume(p) for p in shapes])
+    weights = weights / weights.sum()
+    for k, (pts, w) in enumerate(zip(shapes, weights, strict=True)):
+        name = "object" if k == 0 else f"object_part{k}"
+        s.add_mesh(name=name, uservert=pts.ravel().tolist())
+        body.add_geom(
+            name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, mass=float(mass * w),
+            friction=[cfg.friction, 0.01, 0.0001], condim=4, rgba=[0.2, 0.6, 0.9, 1],
+            contype=1, conaffinity=3,
+        )  # fmt: skip
     for side, robot in robots.items():
         hand = kinematic_spec(robot)
         for j in hand.joints:

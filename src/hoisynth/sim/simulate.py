@@ -94,7 +94,10 @@ def simulate_retargeted(
     scale = traj.world_scale
     robots = {s: load_robot(traj.robot, s) for s in traj.hands}
     names = {s: h.joint_names for s, h in traj.hands.items()}
-    scene = build_scene(robots, names, motion.vertices * scale, motion.faces, scale, config.scene)
+    parts = None if motion.parts is None else [p * scale for p in motion.parts]
+    scene = build_scene(
+        robots, names, motion.vertices * scale, motion.faces, scale, config.scene, parts
+    )
     ref = reference_com(scene, motion, scale)
     metrics, records = [], []
     for k in range(config.trials):

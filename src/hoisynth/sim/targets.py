@@ -1,10 +1,14 @@
 """Contact-aware fingertip targets for retargeting.
 
-Human fingertip keypoints sit 1 to 1.5 cm off the surface in a pad grasp (the keypoint is the
-nail-side end of the finger), and the robot's pads differ in size. Where a human finger's distal
-segment (DIP to tip keypoint) comes within ``near`` of the object surface, the robot pad's target is
-the closest surface point to that segment, pushed ``grip`` inward along the surface normal, so that
-position control presses on the object. Elsewhere the target is the human fingertip.
+Human fingertip keypoints sit 1 to 1.5 cm off the surface in a pad grasp (the keypoint is inside
+the finger), and the robot's pads differ in size. Where a human finger's distal segment touches
+the object (its skin within ``near`` of the surface, from :class:`~hoisynth.sim.motion.
+FingerContacts`), the robot pad's target is the surface point the skin is closest to, pushed
+``grip`` inward along the surface normal there, so that position control presses on the object
+where the person did. Elsewhere the target is the human fingertip keypoint.
+
+Without measured skin contacts (a motion built by hand) the distal keypoint segment (DIP to tip)
+stands in for the skin, with ``near`` grown by half (the keypoints run inside the finger).
 """
 
 from __future__ import annotations
@@ -41,6 +45,14 @@ def contact_targets(
 
     kp = motion.keypoints[side]
     tips = kp[:, tip_keypoints]
+    if motion.contacts is not None and side in motion.contacts:
+        c = motion.contacts[side]
+        finger = [(4, 8, 12, 16, 20).index(k) for k in tip_keypoints]
+        touching = c.distance[:, finger] < near
+        local = c.point[:, finger] - grip * c.normal[:, finger]
+        world = np.einsum("tij,tkj->tki", motion.object_rot, local) + motion.object_pos[:, None]
+        return np.where(touching[..., None], world, tips), touching
+    near = 1.5 * near  # keypoints run along the finger's axis, not its skin
     dips = kp[:, [i - 1 for i in tip_keypoints]]
     s = np.linspace(0.0, 1.0, samples)[None, None, :, None]
     seg = dips[:, :, None] + s * (tips - dips)[:, :, None]  # (T, K, S, 3)
