@@ -4,7 +4,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-import torch  # noqa: E402
+import torch
 
 # One torch thread for the whole suite: the tests' networks are tiny, and on 2 cores that other
 # jobs share, more threads stall on each other (a generation took 78 s with 2 threads, 9 s with 1).

@@ -4,6 +4,7 @@ non-English prompts, progress, threads, summary fields; and the thread and langu
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,13 +20,13 @@ from hoisynth.threads import ENV_VAR, resolve_threads
 PROMPT = "The person lifts the glass with their left hand."
 
 
-def _base(tiny_model, out) -> list[str]:  # noqa: ANN001
+def _base(tiny_model: Path, out: Path) -> list[str]:
     return ["generate", PROMPT, "--object", "glass_medium", "--checkpoint", str(tiny_model),
             "--steps", "2", "--out", str(out), "--no-html"]  # fmt: skip
 
 
 def _no_model_load(monkeypatch: pytest.MonkeyPatch) -> None:
-    def refuse(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+    def refuse(*args: object, **kwargs: object) -> None:
         raise AssertionError("the model was loaded before the arguments were checked")
 
     monkeypatch.setattr(HOIPipeline, "from_pretrained", refuse)
@@ -173,7 +174,7 @@ def test_other_languages_are_flagged(text: str) -> None:
         (["recognizer", "train", "--data", "DIR", "--out", "OUT"], "file"),
     ],
 )
-def test_every_output_is_checked_first(args: list[str], taken: str, tmp_path) -> None:  # noqa: ANN001
+def test_every_output_is_checked_first(args: list[str], taken: str, tmp_path: Path) -> None:
     """An output path that is already the wrong kind of thing is refused before any work."""
     seq = tmp_path / "seq.npz"
     seq.write_bytes(b"")  # never read: the output is checked first

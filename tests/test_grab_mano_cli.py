@@ -24,6 +24,7 @@ from hoisynth.data.index import DatasetIndex, DatasetIndexError, IndexRecord
 from hoisynth.data.sequence import HOISequence
 from hoisynth.errors import HoisynthError
 from hoisynth.hands import HandModelSet, create
+from hoisynth.hands.base import HandModel
 from hoisynth.training.checkpoint import resolve_checkpoint
 from mano_fixture import write_fake_mano_dir
 
@@ -286,7 +287,9 @@ def test_grasp_guidance_synthesises_with_the_models_hand(
         hand_model=create("mano", run.mano, flat_hand_mean=True),
     )  # fmt: skip
 
-    def fake_synthesize(obj, sides, hand_model=None, **kwargs):  # noqa: ANN001, ANN003, ANN202
+    def fake_synthesize(
+        obj: object, sides: tuple[str, ...], hand_model: HandModel | None = None, **kwargs: object
+    ) -> GraspReference:
         seen.append((hand_model.name, sides))
         return reference
 

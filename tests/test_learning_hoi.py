@@ -134,7 +134,13 @@ def _distance(x: torch.Tensor, data: torch.Tensor) -> float:
     )
 
 
-def _samples(process, net, batch, sampler: str, steps: int | None) -> torch.Tensor:  # noqa: ANN001
+def _samples(
+    process: FlowMatching,
+    net: torch.nn.Module,
+    batch: dict[str, torch.Tensor],
+    sampler: str,
+    steps: int | None,
+) -> torch.Tensor:
     net.eval()
     return sample(
         process,

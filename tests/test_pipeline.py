@@ -60,20 +60,29 @@ def test_grasp_guidance_moves_toward_the_reference(pipe, tiny_dataset) -> None:
     k = int(
         np.flatnonzero((grasps["object_name"] == "glass_medium") & (grasps["side"] == "right"))[0]
     )
-    ref = GraspReference({"right": {
-        "global_orient": grasps["global_orient"][k], "transl": grasps["transl"][k],
-        "hand_pose": grasps["hand_pose"][k]}})  # fmt: skip
+    ref = GraspReference(
+        {
+            "right": {
+                "global_orient": grasps["global_orient"][k],
+                "transl": grasps["transl"][k],
+                "hand_pose": grasps["hand_pose"][k],
+            }
+        }
+    )
     sl = pipe.codec.config.slices()
-    cols = slice(sl["right.transl"].start - pipe.codec.config.object_dim,
-                 sl["right.transl"].stop - pipe.codec.config.object_dim)  # fmt: skip
+    cols = slice(
+        sl["right.transl"].start - pipe.codec.config.object_dim,
+        sl["right.transl"].stop - pipe.codec.config.object_dim,
+    )
     target = torch.as_tensor(grasps["transl"][k])
 
     def error(scale: float | None) -> float:
         cfg = GenerationConfig(
             steps=8, num_frames=60, grasp_frames=30, grasp_guidance_scale=scale or 0
         )
-        res = pipe.generate_features("The person grasps the glass.", "glass_medium", 4, 5, cfg,
-                                     ref if scale else None)  # fmt: skip
+        res = pipe.generate_features(
+            "The person grasps the glass.", "glass_medium", 4, 5, cfg, ref if scale else None
+        )
         return float((res.grasp[:, -1, cols] - target).norm(dim=-1).mean())
 
     free, guided = error(None), error(3.0)
@@ -81,8 +90,15 @@ def test_grasp_guidance_moves_toward_the_reference(pipe, tiny_dataset) -> None:
 
 
 def test_grasp_reference_files(tmp_path) -> None:
-    ref = GraspReference({"left": {"global_orient": np.zeros(3), "transl": np.ones(3) * 0.1,
-                                   "hand_pose": np.zeros(45)}})  # fmt: skip
+    ref = GraspReference(
+        {
+            "left": {
+                "global_orient": np.zeros(3),
+                "transl": np.ones(3) * 0.1,
+                "hand_pose": np.zeros(45),
+            }
+        }
+    )
     ref.save(tmp_path / "g.npz")
     back = GraspReference.load(tmp_path / "g.npz")
     np.testing.assert_array_equal(back.hands["left"]["transl"], ref.hands["left"]["transl"])
@@ -150,9 +166,23 @@ def test_cli_generate_writes_samples_and_leaves_no_partial_output(tiny_model, tm
 
     runner = CliRunner()
     out = tmp_path / "out"
-    args = ["generate", "The person lifts the glass with their left hand.", "--object",
-            "glass_medium", "--checkpoint", str(tiny_model), "--steps", "4", "--frames", "60",
-            "--num-samples", "2", "--out", str(out), "--no-html"]  # fmt: skip
+    args = [
+        "generate",
+        "The person lifts the glass with their left hand.",
+        "--object",
+        "glass_medium",
+        "--checkpoint",
+        str(tiny_model),
+        "--steps",
+        "4",
+        "--frames",
+        "60",
+        "--num-samples",
+        "2",
+        "--out",
+        str(out),
+        "--no-html",
+    ]
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     summary = json.loads((out / "summary.json").read_text())
@@ -174,8 +204,20 @@ def test_cli_generate_writes_samples_and_leaves_no_partial_output(tiny_model, tm
         ["--checkpoint", str(tmp_path)],
     ):
         target = tmp_path / f"bad{len(list(tmp_path.iterdir()))}"
-        r = runner.invoke(app, ["generate", "The person lifts it.", "--steps", "2", "--out",
-                                str(target), "--checkpoint", str(tiny_model), *bad])  # fmt: skip
+        r = runner.invoke(
+            app,
+            [
+                "generate",
+                "The person lifts it.",
+                "--steps",
+                "2",
+                "--out",
+                str(target),
+                "--checkpoint",
+                str(tiny_model),
+                *bad,
+            ],
+        )
         assert r.exit_code == 2, r.output
         assert "error:" in r.output and len(r.output.strip().splitlines()) == 1
         assert not target.exists() or not any(target.iterdir())
@@ -208,10 +250,26 @@ def test_grasp_reference_from_the_synthesiser_guides_generation(pipe, tiny_model
     assert sd.min() > -0.004 and (abs(sd) < 0.005).sum() >= 10
     from hoisynth.cli import app
 
-    r = CliRunner().invoke(app, ["generate", "The person lifts the glass with their left hand.",
-                                 "--object", "glass_medium", "--grasp-ref", "synth", "--steps", "3",
-                                 "--frames", "60", "--checkpoint", str(tiny_model), "--out",
-                                 str(tmp_path / "g"), "--no-html"])  # fmt: skip
+    r = CliRunner().invoke(
+        app,
+        [
+            "generate",
+            "The person lifts the glass with their left hand.",
+            "--object",
+            "glass_medium",
+            "--grasp-ref",
+            "synth",
+            "--steps",
+            "3",
+            "--frames",
+            "60",
+            "--checkpoint",
+            str(tiny_model),
+            "--out",
+            str(tmp_path / "g"),
+            "--no-html",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "g" / "summary.json").read_text())["prompts"][0]["samples"]
 
@@ -300,8 +358,15 @@ def test_export_model_keeps_what_sampling_needs(tiny_model, tmp_path) -> None:
     assert sorted(p.name for p in (dest / "full").iterdir()) == ["config.json", "ema.safetensors"]
     exported = HOIPipeline.from_pretrained(dest)
     assert exported.lengths_by_action and set(exported.lengths_by_action) <= {
-        "drink", "handover", "inspect", "lift_place", "pass", "pick_place_repeat", "pour", "shake"
-    }  # fmt: skip
+        "drink",
+        "handover",
+        "inspect",
+        "lift_place",
+        "pass",
+        "pick_place_repeat",
+        "pour",
+        "shake",
+    }
     cfg = GenerationConfig(steps=2, refine_contacts=False)
     a = exported.generate_features("The person lifts the glass.", "glass_medium", 1, 0, cfg)
     assert torch.isfinite(a.full).all()

@@ -30,7 +30,7 @@ from hoisynth.viz.web import (
 from hoisynth.viz.web.payload import MIN_STEP_M, contact_flags
 
 sys.path.insert(0, str(Path(__file__).parent / "browser"))
-from viewer_scene import hand_model, reach_sequence  # noqa: E402
+from viewer_scene import hand_model, reach_sequence
 
 
 @pytest.fixture(scope="module")

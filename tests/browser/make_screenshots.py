@@ -22,15 +22,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from test_viewer_browser import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
-from viewer_scene import hand_model  # noqa: E402
+from test_viewer_browser import CHROMIUM, CHROMIUM_ARGS
+from viewer_scene import hand_model
 
-from hoisynth.data.objects import builtin_object  # noqa: E402
-from hoisynth.data.sequence import HandTrack, HOISequence  # noqa: E402
-from hoisynth.data.synth.grasp import GraspSynthesizer  # noqa: E402
-from hoisynth.geometry.sdf_grid import SDFGrid  # noqa: E402
-from hoisynth.hands.openhand import openhand_pose  # noqa: E402
-from hoisynth.viz.web import export_html  # noqa: E402
+from hoisynth.data.objects import builtin_object
+from hoisynth.data.sequence import HandTrack, HOISequence
+from hoisynth.data.synth.grasp import GraspSynthesizer
+from hoisynth.geometry.sdf_grid import SDFGrid
+from hoisynth.hands.openhand import openhand_pose
+from hoisynth.viz.web import export_html
 
 TEXT = {
     "simple": ["pick up the mug with the right hand"],

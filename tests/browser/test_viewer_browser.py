@@ -4,7 +4,7 @@ WebGL runs on SwiftShader (CPU). The test loads the exported offline page and th
 and checks what a person would see: meshes drawn, frames changing with the scrubber, keys and
 API, play/pause, the speed selector, red contact highlights, side-by-side and overlay views.
 
-Skipped when Chromium or Playwright is missing, except under CI (``CI`` set), where it fails.
+Without Chromium or Playwright it fails (never skips) with the command that installs them.
 """
 
 from __future__ import annotations

@@ -36,11 +36,16 @@ from __future__ import annotations
 import functools
 import hashlib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hoisynth.geometry.mesh import ObjectMesh
+
+if TYPE_CHECKING:
+    import torch
+
+    from hoisynth.geometry.sdf_grid import SDFGrid
 
 _ASSETS = Path(__file__).resolve().parent.parent / "assets" / "objects"
 #: ``<name>/vertices`` (V, 3) float64 metres, ``<name>/faces`` (F, 3) int32.
@@ -101,7 +106,9 @@ def bps_key(mesh: ObjectMesh, basis: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def shipped_sdf(mesh: ObjectMesh, resolution: int, padding: float, path: Path = ENCODING_ASSET):  # noqa: ANN201 - SDFGrid | None
+def shipped_sdf(
+    mesh: ObjectMesh, resolution: int, padding: float, path: Path = ENCODING_ASSET
+) -> SDFGrid | None:
     """The shipped SDF grid of ``mesh`` if it is a built-in object with these settings."""
     arrays = _archive(Path(path))
     stored = None if arrays is None else arrays.get(f"{mesh.name}/sdf_key")
@@ -129,7 +136,7 @@ def shipped_bps_code(
     return np.asarray(arrays[f"{mesh.name}/bps_code"])
 
 
-def _float32_tensor(values: np.ndarray):  # noqa: ANN201 - torch.Tensor
+def _float32_tensor(values: np.ndarray) -> torch.Tensor:
     import torch  # here: this module is imported before torch is needed
 
     return torch.from_numpy(np.array(values, dtype=np.float32))

@@ -26,7 +26,7 @@ import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import torch
@@ -40,6 +40,16 @@ from hoisynth.errors import HoisynthError
 
 if TYPE_CHECKING:
     from hoisynth.hands.base import HandModel
+
+
+class TextEncoderLike(Protocol):
+    """What the feature preparation needs of a text encoder (a :class:`hoisynth.text.TextEncoder`;
+    the text layer sits above this one, so the data layer names only the interface)."""
+
+    name: str
+
+    def encode(self, texts: list[str]) -> Any: ...
+
 
 TEXT_LEVEL_WEIGHTS = {"detailed": 0.6, "simple": 0.2, "grasp": 0.2}
 
@@ -118,7 +128,7 @@ def prepare_features(
     directory: str | Path,
     stage: StageConfig | None = None,
     hand_model: HandModel | None = None,
-    text_encoder=None,  # noqa: ANN001
+    text_encoder: TextEncoderLike | None = None,
     progress: bool = True,
     workers: int = 1,
     mano_dir: str | Path | None = None,
@@ -205,7 +215,9 @@ def prepare_features(
     return feat_path
 
 
-def prepare_text_cache(directory: str | Path, encoder, batch_size: int = 64) -> Path:  # noqa: ANN001
+def prepare_text_cache(
+    directory: str | Path, encoder: TextEncoderLike, batch_size: int = 64
+) -> Path:
     """Embed every distinct text of a prepared dataset once (pooled + packed fp16 tokens)."""
     from tqdm import tqdm
 

@@ -31,7 +31,7 @@ guidance, and decoding ignores them.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch
@@ -43,6 +43,9 @@ from hoisynth.geometry.rotations import (
     axis_angle_to_rotation_6d,
     rotation_6d_to_axis_angle,
 )
+
+if TYPE_CHECKING:
+    from hoisynth.hands.base import HandModel
 
 SIDES: tuple[str, str] = ("right", "left")
 
@@ -95,7 +98,7 @@ class FeatureConfig:
         return asdict(self)
 
 
-def _hand_pca(hand_model, full_pose: np.ndarray, side: str, k: int) -> np.ndarray:  # noqa: ANN001
+def _hand_pca(hand_model: HandModel, full_pose: np.ndarray, side: str, k: int) -> np.ndarray:
     """(T, 45) applied axis-angle pose -> (T, k) PCA coefficients of ``hand_model``."""
     comps = torch.as_tensor(hand_model.model_data(side).pca_components[:k], dtype=torch.float64)
     mean = 0.0 if hand_model.flat_hand_mean else hand_model.model_data(side).pca_mean
@@ -103,7 +106,7 @@ def _hand_pca(hand_model, full_pose: np.ndarray, side: str, k: int) -> np.ndarra
     return (centred @ torch.linalg.pinv(comps)).numpy()
 
 
-def _hand_pose_from_pca(hand_model, coeffs: np.ndarray, side: str) -> np.ndarray:  # noqa: ANN001
+def _hand_pose_from_pca(hand_model: HandModel, coeffs: np.ndarray, side: str) -> np.ndarray:
     data = hand_model.model_data(side)
     mean = 0.0 if hand_model.flat_hand_mean else data.pca_mean
     return coeffs @ data.pca_components[: coeffs.shape[1]] + mean
@@ -134,7 +137,7 @@ def joint_object_distances(
 class FeatureCodec:
     """Encode :class:`HOISequence` objects into (T, D) features and decode them back."""
 
-    def __init__(self, hand_model, config: FeatureConfig | None = None) -> None:  # noqa: ANN001
+    def __init__(self, hand_model: HandModel, config: FeatureConfig | None = None) -> None:
         self.hand_model = hand_model
         self.config = config or FeatureConfig()
         if self.config.num_pca_comps > 45 or self.config.num_pca_comps < 1:

@@ -822,7 +822,8 @@ def detect_interaction(
     if not active:
         active = [sides[int(np.argmax(touching))]]
     active_hands = "both" if len(active) == 2 else active[0]
-    rule = f"DiffH2O ({STILL_SPEED_M_S:g} m/s, {min_contact_vertices} vertices, {contact_threshold * 1000:g} mm)"
+    mm = contact_threshold * 1000
+    rule = f"DiffH2O ({STILL_SPEED_M_S:g} m/s, {min_contact_vertices} vertices, {mm:g} mm)"
     info = {"contact_fraction": fractions, "grasp_rule": rule}
     return grasp, active_hands, info
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -23,6 +24,10 @@ import torch
 from hoisynth.data.sequence import HOISequence
 from hoisynth.errors import HoisynthError
 from hoisynth.geometry.contact import CONTACT_DISTANCE_M, HOLD_MIN_VERTICES
+
+if TYPE_CHECKING:
+    from hoisynth.geometry.sdf_grid import SDFGrid
+    from hoisynth.hands.base import HandModel
 
 
 @dataclass
@@ -57,9 +62,9 @@ class DatasetStats:
 
 def hand_object_distances(
     seq: HOISequence,
-    hand_model,  # noqa: ANN001
+    hand_model: HandModel,
     frames: np.ndarray,
-    sdf=None,  # noqa: ANN001 - optional SDFGrid of the object in its own frame
+    sdf: SDFGrid | None = None,
 ) -> dict[str, np.ndarray]:
     """Signed distance (m, negative inside) of every hand vertex to the object: side -> (N, V)."""
     from hoisynth.geometry.mesh import ObjectMesh
@@ -82,11 +87,11 @@ def hand_object_distances(
 
 def sequence_quality(
     seq: HOISequence,
-    hand_model,  # noqa: ANN001
+    hand_model: HandModel,
     stride: int = 1,
     contact_threshold: float = CONTACT_DISTANCE_M,
     min_contact_vertices: int = 1,
-    sdf=None,  # noqa: ANN001 - optional SDFGrid of the object in its own frame
+    sdf: SDFGrid | None = None,
 ) -> SequenceQuality:
     """Penetration and contact of ``seq`` measured on every ``stride``-th frame."""
     frames = np.arange(0, seq.num_frames, max(1, stride))
@@ -114,13 +119,13 @@ def sequence_quality(
 
 def active_hands(
     seq: HOISequence,
-    hand_model,  # noqa: ANN001
+    hand_model: HandModel,
     start_frame: int | None = None,
     stride: int = 2,
     contact_threshold: float = CONTACT_DISTANCE_M,
     min_contact_vertices: int = HOLD_MIN_VERTICES,
     min_fraction: float = 0.5,
-    sdf=None,  # noqa: ANN001
+    sdf: SDFGrid | None = None,
 ) -> tuple[str, dict[str, float]]:
     """Which hand(s) hold the object after ``start_frame`` (default: the grasp frame).
 
@@ -142,7 +147,7 @@ def active_hands(
 
 def dataset_stats(
     directory: str | Path,
-    hand_model=None,  # noqa: ANN001
+    hand_model: HandModel | None = None,
     max_sequences: int | None = 200,
     stride: int = 2,
     seed: int = 0,

@@ -236,7 +236,7 @@ PROTOCOLS: dict[str, EvalProtocol] = {
             ),
         ),
         ("diffh2o_iv_cm3", "diffh2o_id_mm", "diffh2o_cr"),
-    ),  # fmt: skip
+    ),
     "flowhoi": EvalProtocol(
         "flowhoi",
         "every evaluated frame, mean over hands, FlowHOI Table I units (ID cm, CR %)",
@@ -280,7 +280,7 @@ PROTOCOLS: dict[str, EvalProtocol] = {
             ),
         ),
         ("flowhoi_iv_cm3", "flowhoi_id_cm", "flowhoi_cr_pct", "flowhoi_ivu"),
-    ),  # fmt: skip
+    ),
 }
 
 

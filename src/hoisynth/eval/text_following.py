@@ -19,12 +19,16 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hoisynth.data.index import IndexRecord
 from hoisynth.data.sequence import HOISequence
 from hoisynth.errors import EvaluationError
+
+if TYPE_CHECKING:
+    from hoisynth.pipeline import GenerationConfig, HOIPipeline
 
 
 @dataclass
@@ -62,12 +66,12 @@ def held_while_moved(seq: HOISequence, in_contact: np.ndarray) -> bool:
 
 
 def evaluate_text_following(
-    pipe,  # noqa: ANN001 - HOIPipeline
+    pipe: HOIPipeline,
     dataset_dir: str | Path,
     split: str = "test",
     per_hand: int = 10,
     seed: int = 0,
-    config=None,  # noqa: ANN001 - GenerationConfig
+    config: GenerationConfig | None = None,
     progress: bool = True,
 ) -> TextFollowingResult:
     """Generate for up to ``per_hand`` items per named hand (right, left, both) and score them."""

@@ -11,6 +11,7 @@ Time convention: ``t`` is a float tensor of shape (B,) in [0, 1]. Diffusion pass
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from typing import Protocol
 
@@ -47,7 +48,7 @@ class Condition:
                 return int(value.shape[0])
         return None
 
-    def map(self, fn) -> Condition:  # noqa: ANN001 - fn: Tensor -> Tensor
+    def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> Condition:
         """Apply ``fn`` to every tensor field (e.g. ``lambda v: v.repeat(2, *[1]*(v.dim()-1))``)."""
         return replace(
             self,

@@ -31,7 +31,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from safetensors.torch import load_file, save_file
@@ -39,6 +39,10 @@ from torch import nn
 
 from hoisynth._io import atomic_write_text
 from hoisynth.errors import CheckpointError, HoisynthError
+
+if TYPE_CHECKING:
+    from hoisynth.generative import FlowMatching, GaussianDiffusion
+    from hoisynth.training.config import TrainConfig
 
 FORMAT_VERSION = 1
 MODEL_FILE = "model.safetensors"
@@ -373,7 +377,7 @@ def load_for_inference(
     ckpt_dir: str | Path,
     overrides: dict[str, Any] | None = None,
     device: str | torch.device = "cpu",
-):  # noqa: ANN201 - (nn.Module, GaussianDiffusion | FlowMatching, TrainConfig)
+) -> tuple[torch.nn.Module, GaussianDiffusion | FlowMatching, TrainConfig]:
     """Network with EMA weights, generative process and config of a checkpoint, for sampling.
 
     The checkpoint's saved config is used; ``overrides`` (dotted or nested ``TrainConfig`` keys,

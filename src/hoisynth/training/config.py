@@ -24,8 +24,9 @@ alignment loss weight 0.1). Not given by the papers, our choices: DiffH2O's step
 lr decay (cosine to 10 %), warm-up (1000 steps), gradient clipping (1.0), the DiffH2O stage
 lengths (50 grasp / 150 interaction frames, FlowHOI's split) and the single-stage baseline
 (MDM-style transformer, x0, T = 400 like DiffH2O so it differs only in staging and backbone).
-Each preset has a ``-cpu`` variant with a tiny backbone, short sequences and a few hundred steps;
-``default`` is an alias of ``single-stage-cpu`` for now.
+Each preset has a ``-cpu`` variant with a tiny backbone, short sequences and a few hundred steps.
+``default`` names the shipped model's two stages (``default-grasp`` and ``default-full``, see
+:data:`TWO_STAGE_PRESETS`).
 
 Overrides are ``key=value`` strings with dotted keys (``lr=3e-4``, ``data.path=data/synth``,
 ``process_settings.prediction=v``); values are parsed as JSON when possible.
@@ -41,10 +42,22 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hoisynth._io import atomic_write_text
 from hoisynth.errors import GenerativeConfigError, HoisynthError, TrainingConfigError
+
+if TYPE_CHECKING:  # imported where used: a config is read before torch is needed
+    import torch
+
+    from hoisynth.data.features import FeatureConfig
+    from hoisynth.generative import (
+        AlignmentConfig,
+        DiffusionConfig,
+        FlowConfig,
+        FlowMatching,
+        GaussianDiffusion,
+    )
 
 PROCESSES = ("diffusion", "flow")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
@@ -96,7 +109,7 @@ class DataConfig:
     normalization: dict[str, Any] | None = None
     options: dict[str, Any] = field(default_factory=dict)
 
-    def feature_config(self):  # noqa: ANN201 - hoisynth.data.features.FeatureConfig
+    def feature_config(self) -> FeatureConfig:
         """The :class:`~hoisynth.data.features.FeatureConfig` of this variant."""
         from hoisynth.data.features import FeatureConfig
 
@@ -219,7 +232,7 @@ class TrainConfig:
         except TypeError as exc:
             raise TrainingConfigError(f"invalid process or alignment setting: {exc}") from exc
 
-    def process_config(self):  # noqa: ANN201 - DiffusionConfig | FlowConfig
+    def process_config(self) -> DiffusionConfig | FlowConfig:
         """The process's config dataclass built from ``process_settings``."""
         from hoisynth.generative import DiffusionConfig, FlowConfig
 
@@ -227,7 +240,7 @@ class TrainConfig:
         _check_keys(cls, self.process_settings, "process_settings.")
         return cls(**self.process_settings)
 
-    def alignment_config(self):  # noqa: ANN201 - AlignmentConfig
+    def alignment_config(self) -> AlignmentConfig:
         from hoisynth.generative import AlignmentConfig
 
         _check_keys(AlignmentConfig, self.alignment, "alignment.")
@@ -264,7 +277,6 @@ class TrainConfig:
     @classmethod
     def from_preset(cls, name: str, **overrides: Any) -> TrainConfig:
         """A preset (see :data:`PRESETS`) with keyword overrides (dotted keys via ``**{...}``)."""
-        name = PRESET_ALIASES.get(name, name)
         if name not in PRESETS:
             raise TrainingConfigError(
                 f"unknown preset {name!r}; choose one of: {', '.join(list_presets())}"
@@ -712,16 +724,16 @@ TWO_STAGE_PRESETS: dict[str, tuple[str, str]] = {
 #: Single-stage model presets: ``hoisynth train --preset NAME`` trains OUT/full only and marks
 #: the folder single-stage in OUT/model.json.
 SINGLE_STAGE_PRESETS: dict[str, str] = {"bench-single": "bench-single-stage"}
-PRESET_ALIASES: dict[str, str] = {}
 
 
 def list_presets() -> list[str]:
-    """Names accepted by :meth:`TrainConfig.from_preset` (aliases included)."""
-    return sorted([*PRESETS, *PRESET_ALIASES, *TWO_STAGE_PRESETS, *SINGLE_STAGE_PRESETS])
+    """Preset names: those of :meth:`TrainConfig.from_preset` and the two-stage and single-stage
+    ones of ``hoisynth train --preset``."""
+    return sorted([*PRESETS, *TWO_STAGE_PRESETS, *SINGLE_STAGE_PRESETS])
 
 
 # ---------------------------------------------------------------------- builders
-def build_process(config: TrainConfig):  # noqa: ANN201 - GaussianDiffusion | FlowMatching
+def build_process(config: TrainConfig) -> GaussianDiffusion | FlowMatching:
     """The generative process named by ``config.process`` with ``config.process_settings``."""
     from hoisynth.generative import FlowMatching, GaussianDiffusion
 
@@ -746,7 +758,7 @@ def data_dims(config: TrainConfig) -> dict[str, int]:
     return {k: int(v) for k, v in dims.items()}  # type: ignore[arg-type]
 
 
-def build_network(config: TrainConfig):  # noqa: ANN201 - nn.Module
+def build_network(config: TrainConfig) -> torch.nn.Module:
     """The backbone of ``config`` (data dims must be known)."""
     from hoisynth.models.registry import build_backbone
 

@@ -439,7 +439,9 @@ class Trainer:
             kwargs["generator"] = step_generator(self.config.seed, step, 1 + rank)
         return drop, kwargs
 
-    def _prepare(self, batch: dict[str, Any], step: int):  # noqa: ANN202
+    def _prepare(
+        self, batch: dict[str, Any], step: int
+    ) -> tuple[torch.Tensor, Condition, torch.Tensor | None, dict[str, Any]]:
         x = batch["x"].to(self.device, dtype=torch.float32)
         cond = batch_to_condition(batch, self.device)
         frame_mask = cond.frame_mask

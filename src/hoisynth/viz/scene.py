@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from hoisynth.errors import HoisynthError
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.hands.base import HandModel
 from hoisynth.viz.render import SKIN_RGB, MeshSpec
+
+if TYPE_CHECKING:  # not imported at run time: viz must not pull the data stack early
+    from hoisynth.data.sequence import HOISequence
 
 #: Renderer coordinates from z-up world coordinates: (x, y, z) -> (x, z, -y).
 Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -158,7 +162,7 @@ def hand_contacts(
 
 
 def build_scene(
-    seq,  # noqa: ANN001 - HOISequence (imported lazily: viz must not pull the data stack early)
+    seq: HOISequence,
     hand_model: HandModel | None = None,
     *,
     contact_threshold: float = 0.005,

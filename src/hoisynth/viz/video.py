@@ -25,8 +25,9 @@ import io
 import os
 import subprocess
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,6 +35,11 @@ from hoisynth._io import atomic_write_bytes
 from hoisynth.hands.base import HandModel
 from hoisynth.viz.render import RenderError, image_grid, render_meshes, save_png
 from hoisynth.viz.scene import SceneFrames, build_scene, frame_meshes
+
+if TYPE_CHECKING:
+    from PIL import ImageFont
+
+    from hoisynth.data.sequence import HOISequence
 
 __all__ = [
     "SUFFIXES",
@@ -127,7 +133,7 @@ def key_frame_indices(
 
 
 # ----------------------------------------------------------------------------- drawing
-def _font(size: int):  # noqa: ANN202 - PIL font
+def _font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
     from PIL import ImageFont
 
     try:
@@ -303,7 +309,7 @@ def _video_codec(exe: str) -> str:
 
 
 @contextlib.contextmanager
-def _temp_path(target: Path):  # noqa: ANN202 - yields a Path
+def _temp_path(target: Path) -> Iterator[Path]:
     """A temporary file next to ``target`` with its suffix, renamed onto it on success."""
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix, dir=target.parent)
@@ -373,7 +379,7 @@ def _check_output(out_path: str | os.PathLike[str]) -> Path:
 
 
 def render_sequence(
-    seq,  # noqa: ANN001 - HOISequence
+    seq: HOISequence,
     out_path: str | os.PathLike[str],
     *,
     hand_model: HandModel | None = None,

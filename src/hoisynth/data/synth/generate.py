@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import multiprocessing.pool
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -38,6 +40,7 @@ from scipy.spatial.transform import Rotation
 from hoisynth._io import atomic_save_npz, atomic_write_text
 from hoisynth.data.index import DatasetIndex, IndexRecord
 from hoisynth.data.objects import (
+    GraspRegion,
     ProceduralObject,
     builtin_object,
     list_builtin_objects,
@@ -48,6 +51,7 @@ from hoisynth.data.synth.choreography import ACTIONS, Choreography, plan_choreog
 from hoisynth.data.synth.grasp import WRAP_KINDS, GraspResult, GraspSynthesizer, choose_grasp_type
 from hoisynth.data.synth.trajectory import PoseTrack, ScalarTrack
 from hoisynth.errors import HoisynthError
+from hoisynth.hands.base import HandModel
 
 GENERATOR_VERSION = 1
 SIDES = ("right", "left")
@@ -92,7 +96,12 @@ class SequenceSpec:
 class HandKinematics:
     """Conversions between wrist world poses and hand-model parameters for one hand model."""
 
-    def __init__(self, hand_model, synth: GraspSynthesizer, library) -> None:  # noqa: ANN001
+    def __init__(
+        self,
+        hand_model: HandModel,
+        synth: GraspSynthesizer,
+        library: Callable[[str, str], np.ndarray],
+    ) -> None:
         self.hand = hand_model
         self.synth = synth
         self.library = library
@@ -147,7 +156,7 @@ class HandKinematics:
 
 
 # ---------------------------------------------------------------------------- grasp library
-def _region_score(region, hand_from: np.ndarray) -> float:  # noqa: ANN001
+def _region_score(region: GraspRegion, hand_from: np.ndarray) -> float:
     d = hand_from - np.asarray(region.center)
     dist = float(np.linalg.norm(d[:2]))
     d = d / max(np.linalg.norm(d), 1e-9)
@@ -438,7 +447,7 @@ def _worker_sequence(job: tuple[SequenceSpec, ObjectGrasps, str]) -> dict[str, o
     }
 
 
-def _pool(config: SynthConfig):  # noqa: ANN202
+def _pool(config: SynthConfig) -> multiprocessing.pool.Pool | None:
     if config.workers <= 1:
         _worker_init(config)
         return None

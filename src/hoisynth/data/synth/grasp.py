@@ -26,15 +26,18 @@ final figures are re-measured on the exact mesh.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
+from hoisynth.data.objects import GraspRegion
 from hoisynth.errors import HoisynthError
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from hoisynth.geometry.sdf_grid import SDFGrid
+from hoisynth.hands.base import HandModel, HandOutput
 
 #: Skeleton joint ids per finger (MANO order) and the distal joint of each finger.
 FINGER_JOINTS: dict[str, tuple[int, int, int]] = {
@@ -145,7 +148,13 @@ class GraspSynthesizer:
         candidates: initial poses optimised together (different roll/offset jitter).
     """
 
-    def __init__(self, hand_model, library, steps: int = 160, candidates: int = 4) -> None:  # noqa: ANN001
+    def __init__(
+        self,
+        hand_model: HandModel,
+        library: Callable[[str, str], np.ndarray],
+        steps: int = 160,
+        candidates: int = 4,
+    ) -> None:
         self.hand = hand_model
         self.library = library
         self.steps = steps
@@ -159,7 +168,7 @@ class GraspSynthesizer:
 
     def _pose_forward(
         self, orient: torch.Tensor, full: torch.Tensor, transl: torch.Tensor, side: str
-    ):  # noqa: ANN202
+    ) -> HandOutput:
         return self.hand(orient, self._full_to_param(full, side), transl, side=side)
 
     def _finger_segments(self, side: str) -> dict[str, torch.Tensor]:
@@ -240,7 +249,7 @@ class GraspSynthesizer:
 
     def initial_pose(
         self,
-        region,  # noqa: ANN001 - objects.GraspRegion
+        region: GraspRegion,
         gtype: GraspType,
         side: str,
         hand_from: np.ndarray,
@@ -288,7 +297,7 @@ class GraspSynthesizer:
         self,
         mesh: ObjectMesh,
         sdf: SDFGrid,
-        region,  # noqa: ANN001
+        region: GraspRegion,
         side: str,
         hand_from: np.ndarray,
         grasp_type: str,
@@ -345,7 +354,7 @@ class GraspSynthesizer:
                 full = torch.maximum(torch.minimum(full, limits[:, 1]), limits[:, 0])
             return full
 
-        def evaluate():  # noqa: ANN202
+        def evaluate() -> tuple[HandOutput, torch.Tensor, torch.Tensor, torch.Tensor]:
             rot = axis_angle_to_matrix(delta_rot) @ base_rot
             orient = matrix_to_axis_angle(rot)
             transl = transl_init + delta_t

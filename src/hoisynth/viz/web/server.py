@@ -59,13 +59,13 @@ class _Handler(BaseHTTPRequestHandler):
         if not head_only:
             self.wfile.write(body)
 
-    def do_GET(self) -> None:  # noqa: N802 - http.server's naming
+    def do_GET(self) -> None:
         self._send(head_only=False)
 
-    def do_HEAD(self) -> None:  # noqa: N802
+    def do_HEAD(self) -> None:
         self._send(head_only=True)
 
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002
+    def log_message(self, format: str, *args: Any) -> None:
         """Silence per-request logging (the CLI prints the URL once)."""
 
 
@@ -180,13 +180,10 @@ def start_server(
         hand_model,
         labels=labels,
         roles=roles,
-        title=title or "hoisynth",
+        title=title,
         layout=layout,
         contact_threshold=contact_threshold,
     )
-    if title is None:
-        names = dict.fromkeys(s["object_name"] for s in payload["sequences"])
-        payload["title"] = "hoisynth · " + ", ".join(names)
     server = ViewerServer(payload_to_json(payload), port=port, title=payload["title"])
     server.start()
     return server
