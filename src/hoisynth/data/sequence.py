@@ -88,8 +88,9 @@ def _to_numpy(x: Any) -> Any:
     return x
 
 
-def _as_float32(x: Any) -> Any:
-    """Numeric input as a float32 array; anything else is returned untouched for validate()."""
+def _as_array(x: Any, kinds: str, dtype: type[np.generic]) -> Any:
+    """Input whose numpy dtype kind is one of ``kinds`` as a ``dtype`` array; anything else is
+    returned untouched (as an array where it converts) for validate() to refuse."""
     x = _to_numpy(x)
     if x is None:
         return None
@@ -97,22 +98,19 @@ def _as_float32(x: Any) -> Any:
         arr = np.asarray(x)
     except Exception:
         return x
-    if arr.dtype.kind in "fiu":
-        return arr.astype(np.float32, copy=False)
+    if arr.dtype.kind in kinds:
+        return arr.astype(dtype, copy=False)
     return arr
+
+
+def _as_float32(x: Any) -> Any:
+    """Numeric input as a float32 array (see :func:`_as_array`)."""
+    return _as_array(x, "fiu", np.float32)
 
 
 def _as_int64(x: Any) -> Any:
-    x = _to_numpy(x)
-    if x is None:
-        return None
-    try:
-        arr = np.asarray(x)
-    except Exception:
-        return x
-    if arr.dtype.kind in "iu":
-        return arr.astype(np.int64, copy=False)
-    return arr
+    """Integer input as an int64 array (see :func:`_as_array`)."""
+    return _as_array(x, "iu", np.int64)
 
 
 def _check_array(key: str, value: Any, shape: tuple[int | None, ...]) -> None:

@@ -115,12 +115,9 @@ def export_html(
         hand_model,
         labels=labels,
         roles=roles,
-        title=title or "hoisynth",
+        title=title,
         layout=layout,
         contact_threshold=contact_threshold,
     )
-    if title is None:
-        names = dict.fromkeys(s["object_name"] for s in payload["sequences"])
-        payload["title"] = "hoisynth · " + ", ".join(names)
     atomic_write_text(path, render_page(payload_to_json(payload), payload["title"]))
     return path

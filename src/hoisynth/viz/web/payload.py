@@ -40,6 +40,7 @@ import torch
 
 from hoisynth.data.sequence import SIDES, HOISequence
 from hoisynth.errors import MeshError, ViewerError
+from hoisynth.geometry.contact import CONTACT_DISTANCE_M
 from hoisynth.hands.base import HandModel
 
 __all__ = [
@@ -60,7 +61,7 @@ __all__ = [
 
 PAYLOAD_FORMAT = "hoisynth-viewer"
 PAYLOAD_VERSION = 1
-CONTACT_THRESHOLD_M = 0.005
+CONTACT_THRESHOLD_M = CONTACT_DISTANCE_M
 """A hand vertex is *in contact* when its signed distance to the object is below this (metres)."""
 MIN_STEP_M = 5e-5
 """Smallest quantisation step of hand vertices (metres); the decoding error is at most half."""
@@ -326,7 +327,7 @@ def build_payload(
     *,
     labels: Sequence[str] | None = None,
     roles: Sequence[str] | None = None,
-    title: str = "hoisynth",
+    title: str | None = "hoisynth",
     layout: str = "side",
     contact_threshold: float = CONTACT_THRESHOLD_M,
 ) -> dict[str, Any]:
@@ -341,7 +342,7 @@ def build_payload(
         roles: one of :data:`ROLES` per sequence; default ``metadata["role"]`` when it is one,
             ``"generated"`` when ``metadata["generated"]`` is True or ``metadata`` records a
             ``"sampler"`` (generation output), else ``"sequence"``.
-        title: page title.
+        title: page title; None: "hoisynth · " and the objects' names.
         layout: ``"side"`` (one viewport per sequence) or ``"overlay"`` (all in one).
         contact_threshold: contact distance in metres (default 5 mm).
 
@@ -385,6 +386,9 @@ def build_payload(
                 seq, model, label_list[i], role_list[i], float(contact_threshold), geometries
             )
         )
+    if title is None:
+        names = dict.fromkeys(s["object_name"] for s in encoded)
+        title = "hoisynth · " + ", ".join(names)
     return {
         "format": PAYLOAD_FORMAT,
         "version": PAYLOAD_VERSION,
