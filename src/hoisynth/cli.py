@@ -13,11 +13,18 @@ import sys
 import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 
 from hoisynth.errors import HoisynthError
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
+
+    from hoisynth.geometry.mesh import ObjectMesh
+    from hoisynth.geometry.mesh_import import MeshImportOptions
+    from hoisynth.hands.base import HandModel
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -108,7 +115,7 @@ ShellVoxelsOption = Annotated[
 ]
 
 
-def _hand_model(model: str, mano_dir: Path | None):  # noqa: ANN202 - returns a HandModel
+def _hand_model(model: str, mano_dir: Path | None) -> HandModel:
     from hoisynth import hands
 
     return hands.create(model, mano_dir)
@@ -121,7 +128,9 @@ def _check_hand_name(name: str | None) -> str | None:
     return None if name is None else hands.check_name(name)
 
 
-def _sequence_hand_model(paths: list[Path], name: str | None, mano_dir: Path | None):  # noqa: ANN202
+def _sequence_hand_model(
+    paths: list[Path], name: str | None, mano_dir: Path | None
+) -> HandModel | None:
     """The hand model to show sequence files with: ``--hand-model``, else the files' own when
     they agree; None leaves the choice to the viewer (each sequence's own model)."""
     from hoisynth import hands
@@ -475,17 +484,16 @@ RepairOption = Annotated[
 ]
 
 
-def _mesh_options(units: str, scale: float | None, up: str, repair: bool):  # noqa: ANN202
+def _mesh_options(units: str, scale: float | None, up: str, repair: bool) -> MeshImportOptions:
     from hoisynth.geometry.mesh_import import MeshImportOptions
 
     return MeshImportOptions(units=units, scale=scale, up=up, repair=repair)  # type: ignore[arg-type]
 
 
-def _import_objects(names: list[str], options) -> dict:  # noqa: ANN001
+def _import_objects(names: list[str], options: MeshImportOptions) -> dict[str, ObjectMesh | str]:
     """Each mesh file among ``names`` imported once (with a line on what was done), built-in
     names kept as they are: ``{name: ObjectMesh or name}``."""
-    from hoisynth.geometry.mesh import SUPPORTED_SUFFIXES
-    from hoisynth.geometry.mesh import import_mesh
+    from hoisynth.geometry.mesh import SUPPORTED_SUFFIXES, import_mesh
 
     objects: dict = {}
     for name in dict.fromkeys(names):
@@ -943,7 +951,7 @@ def _check_output_file(out: Path) -> None:
     check_output_file(out)
 
 
-def _progress_bar(total: int, desc: str, unit: str = "it"):  # noqa: ANN202 - tqdm
+def _progress_bar(total: int, desc: str, unit: str = "it") -> tqdm:
     """A progress bar on stderr with rate and ETA; silent for a single item."""
     from tqdm import tqdm
 
