@@ -1169,6 +1169,14 @@ def data_synth(
     objects: Annotated[
         str | None, typer.Option(help="Comma-separated object names to restrict to.")
     ] = None,
+    scenes: Annotated[
+        bool,
+        typer.Option(
+            "--scenes/--no-scenes",
+            help="Each sequence in a sampled scene (shelves, boxes), collision-checked, with "
+            "goal placements (docs/scenes.md).",
+        ),
+    ] = False,
 ) -> None:
     """Generate the synthetic HOI dataset (the embedded default training data)."""
     _check_output_folder(out)
@@ -1183,9 +1191,23 @@ def data_synth(
         fps=fps,
         workers=workers,
         objects=[o.strip() for o in objects.split(",")] if objects else None,
+        scenes=scenes,
     )
     path = generate_dataset(out, config)
     typer.echo(f"wrote {num + num_test} sequences to {path}")
+
+
+@data_app.command("scene-stats")
+@user_errors
+def data_scene_stats(
+    data: Annotated[Path, typer.Argument(help="Dataset folder (index.json).")],
+    max_items: Annotated[int | None, typer.Option(help="Only the first N sequences.")] = None,
+) -> None:
+    """Scene metrics of a dataset: hand/object-scene penetration, collision rates, goal reaching."""
+    from hoisynth.scene.metrics import dataset_scene_report
+
+    for key, value in dataset_scene_report(data, max_items).items():
+        typer.echo(f"{key}: {value:.4g}")
 
 
 @data_app.command("prepare-grab")

@@ -11,7 +11,10 @@ files, made kinematically:
    rigidly (its grasp in the object frame); free hands move with minimum-jerk segments from a
    rest pose on the table to a pre-grasp pose (backed off along the approach, fingers
    pre-shaped), close the fingers, and after the action release and retreat.
-4. **Texts** at three levels (:mod:`hoisynth.data.texts`) and labels (action, hands, family,
+4. **Scenes** (``SynthConfig.scenes``, ``data synth --scenes``): each sequence in a sampled scene,
+   checked against its SDF, some lift-and-place sequences turned into goal placements
+   (:mod:`hoisynth.scene.synth`); without it the output is unchanged.
+5. **Texts** at three levels (:mod:`hoisynth.data.texts`) and labels (action, hands, family,
    grasp frame) go with each sequence.
 
 Layout of an output folder::
@@ -78,6 +81,7 @@ class SynthConfig:
     workers: int = 2
     objects: list[str] | None = None  # restrict to these object names (tests)
     texts_per_level: int = 5
+    scenes: bool = False  # each sequence in a sampled scene (hoisynth.scene.synth)
 
 
 @dataclass
@@ -247,6 +251,7 @@ def compose_sequence(
     grasps: ObjectGrasps,
     kin: HandKinematics,
     config: SynthConfig,
+    planner: Callable[[np.ndarray, float, np.random.Generator], Choreography | None] | None = None,
 ) -> HOISequence:
     """Build one sequence from its spec (deterministic given ``spec.seed``)."""
     from hoisynth.data.texts import TextLabels, generate_texts
@@ -269,7 +274,12 @@ def compose_sequence(
     yaw = float(yaw or 0.0) + float(rng.normal(0.0, 0.12))
     start = np.array([rng.uniform(-0.06, 0.06), rng.uniform(0.0, 0.08), 0.0])
     height = float(obj.mesh.bounds[1][2])
-    plan: Choreography = plan_choreography(spec.action, spec.active_hands, start, height, rng)
+    if planner is not None:  # a scene goal placement (hoisynth.scene.synth)
+        from hoisynth.scene.synth import planner_or_raise
+
+        plan: Choreography = planner_or_raise(planner(start, yaw, rng))
+    else:
+        plan = plan_choreography(spec.action, spec.active_hands, start, height, rng)
     fps = config.fps
     n = min(int(np.ceil(plan.duration * fps)) + 1, config.max_frames)
     times = np.arange(n) / fps
@@ -433,17 +443,25 @@ def _worker_grasps(name: str) -> ObjectGrasps:
 
 def _worker_sequence(job: tuple[SequenceSpec, ObjectGrasps, str]) -> dict[str, object]:
     spec, grasps, out_path = job
-    seq = compose_sequence(spec, builtin_object(spec.object_name), grasps, _WORKER["kin"],
-                           _WORKER["config"])  # type: ignore[arg-type]  # fmt: skip
+    config = _WORKER["config"]
+    if config.scenes:  # type: ignore[attr-defined]
+        from hoisynth.scene.synth import compose_in_scene
+
+        seq = compose_in_scene(compose_sequence, spec, builtin_object(spec.object_name), grasps,
+                               _WORKER["kin"], config)  # fmt: skip
+    else:
+        seq = compose_sequence(spec, builtin_object(spec.object_name), grasps, _WORKER["kin"],
+                               config)  # type: ignore[arg-type]  # fmt: skip
     seq.save(out_path)
     return {
         "file": str(Path(out_path).relative_to(Path(out_path).parents[1])),
         "split": spec.split,
         "object": spec.object_name,
-        "action": spec.action,
+        "action": seq.labels["action"],
         "active_hands": spec.active_hands,
         "frames": seq.num_frames,
         "grasp_frame": seq.labels["grasp_frame"],
+        **({"scene_goal": seq.labels["scene_goal"]} if "scene_goal" in seq.labels else {}),
     }
 
 
