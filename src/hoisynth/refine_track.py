@@ -25,8 +25,8 @@ construction (world z-up, table at z = 0):
    before a hold and after a release the wrist blends (slerp / lerp, smoothstep weights) from
    its own motion into the attached pose and back.
 5. Hands that go through each other (deeper than ``hand_gap``; the other hand's nearest vertex
-   and normal, :func:`hoisynth.eval.functional.mesh_penetration_depth`) are pushed apart along
-   that normal, half each, by smoothed translation offsets; finally every hand that is still
+   and normal, :func:`hoisynth.geometry.penetration.mesh_penetration_depth`) are pushed apart
+   along that normal, half each, by smoothed translation offsets; finally every hand that is still
    below the table is lifted (where it holds the object, the object and the other holder with
    it, so the attachment stays rigid).
 
@@ -37,12 +37,18 @@ rigidly, so the hands are never re-skinned); about 0.1-0.3 s per sequence.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from hoisynth.data.sequence import HandTrack, HOISequence
+from hoisynth.geometry.contact import CONTACT_DISTANCE_M, HOLD_MIN_VERTICES, LIFT_M
 from hoisynth.geometry.mesh import ObjectMesh
+
+if TYPE_CHECKING:
+    from hoisynth.geometry.sdf_grid import SDFGrid
+    from hoisynth.hands.base import HandModel
 
 __all__ = ["TrackConfig", "consistent_track", "hold_runs", "lift_above_table", "separate_hands"]
 
@@ -51,13 +57,13 @@ __all__ = ["TrackConfig", "consistent_track", "hold_runs", "lift_above_table", "
 class TrackConfig:
     """Settings of :func:`consistent_track` (metres, frames)."""
 
-    contact_threshold: float = 0.005
-    hold_vertices: int = 10
+    contact_threshold: float = CONTACT_DISTANCE_M
+    hold_vertices: int = HOLD_MIN_VERTICES
     vertex_stride: int = 2
     min_hold_frames: int = 4
     fill_gap_frames: int = 6
     bridge_frames: int = 20
-    lift: float = 0.005
+    lift: float = LIFT_M
     lower_frames: int = 16
     lower_step: float = 0.006
     settle_frames: int = 4
@@ -161,7 +167,14 @@ def _slerp_rot(r0: np.ndarray, r1: np.ndarray, w: np.ndarray) -> np.ndarray:
     return quaternion_to_matrix(q).numpy()
 
 
-def _pose_hand(hand_model, track: HandTrack, side: str, go, pose, transl) -> np.ndarray:  # noqa: ANN001
+def _pose_hand(
+    hand_model: HandModel,
+    track: HandTrack,
+    side: str,
+    go: np.ndarray,
+    pose: np.ndarray,
+    transl: np.ndarray,
+) -> np.ndarray:
     """(B, V, 3) world vertices of ``track``'s hand posed with these (B, .) parameters."""
     dtype = hand_model.dtype
     p = torch.as_tensor(pose, dtype=dtype)
@@ -186,17 +199,16 @@ def _lowest(mesh_v: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> np.ndarra
 def consistent_track(
     seq: HOISequence,
     mesh: ObjectMesh,
-    hand_model,  # noqa: ANN001 - HandModel
+    hand_model: HandModel,
     grasp_frame: int = 0,
     text: str | None = None,
-    sdf=None,  # noqa: ANN001 - SDFGrid of ``mesh`` in its own frame
+    sdf: SDFGrid | None = None,
     config: TrackConfig | None = None,
 ) -> HOISequence:
     """A copy of ``seq`` whose object moves only with the hands that hold it (see the module
     docstring); ``metadata["contact_track"]`` records the holds found."""
-    from hoisynth.eval.functional import says_put_down
     from hoisynth.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-    from hoisynth.text.prompt import parse_prompt
+    from hoisynth.text.prompt import parse_prompt, says_put_down
 
     cfg = config or TrackConfig()
     sides = seq.present_sides
@@ -336,7 +348,14 @@ def consistent_track(
             out[s] = (r_fin, p_fin, weight, anchor)
         return out
 
-    def hand_vertices(s: str, r_fin, p_fin, weight, anchor, exact: bool = False) -> np.ndarray:  # noqa: ANN001
+    def hand_vertices(
+        s: str,
+        r_fin: np.ndarray,
+        p_fin: np.ndarray,
+        weight: np.ndarray,
+        anchor: np.ndarray,
+        exact: bool = False,
+    ) -> np.ndarray:
         """(T, V, 3) world vertices of hand ``s`` with wrists (``r_fin``, ``p_fin``): held
         frames move the anchor frame's hand rigidly, blending frames are posed again
         (``exact``; else approximated by their own frame's fingers), the rest move their own."""
@@ -352,6 +371,16 @@ def consistent_track(
                 outp = _pose_hand(hand_model, track, s, go.numpy(), pose, p_fin[blend] - wrist0[s])
             v[blend] = outp
         return v
+
+    def lowest_z(
+        s: str, r_fin: np.ndarray, p_fin: np.ndarray, weight: np.ndarray, anchor: np.ndarray
+    ) -> np.ndarray:
+        """(T,) lowest vertex height of :func:`hand_vertices` (not exact on blend frames),
+        computing the z row only."""
+        src = np.where(weight >= 1.0, anchor, np.arange(t_n))
+        rel_z = np.einsum("tj,tkj->tk", r_fin[:, 2, :], rot_own[s][src])  # row 2 of R R_own^T
+        base = full_verts[s][src] - pos_own[s][src][:, None]
+        return np.einsum("tvj,tj->tv", base, rel_z).min(axis=1) + p_fin[:, 2]
 
     def moved_from(s: str, src: np.ndarray, r_fin: np.ndarray, p_fin: np.ndarray) -> np.ndarray:
         rel = np.matmul(r_fin, np.swapaxes(rot_own[s][src], 1, 2))
@@ -377,7 +406,7 @@ def consistent_track(
     wrists = attach(rot_n, t_new)
     need = np.zeros(t_n)
     for s in sides:
-        z = hand_vertices(s, *wrists[s])[..., 2].min(axis=1)
+        z = lowest_z(s, *wrists[s])
         need = np.maximum(need, np.where(holds[s], np.maximum(cfg.table_margin - z, 0.0), 0.0))
     if need.any():
         extra = np.where(carry, _cover(need, cfg.sigma), 0.0)
@@ -390,7 +419,7 @@ def consistent_track(
     group = np.zeros(t_n)
     single = {}
     for s in sides:
-        z = hand_vertices(s, wrists[s][0], pos[s], *wrists[s][2:])[..., 2].min(axis=1)
+        z = lowest_z(s, wrists[s][0], pos[s], *wrists[s][2:])
         need = np.maximum(cfg.table_margin - z, 0.0)
         single[s] = np.where(holds[s], 0.0, need)
         group = np.maximum(group, np.where(holds[s], need, 0.0))
@@ -452,7 +481,7 @@ def consistent_track(
     return out
 
 
-def _posed(seq: HOISequence, hand_model) -> dict[str, np.ndarray]:  # noqa: ANN001
+def _posed(seq: HOISequence, hand_model: HandModel) -> dict[str, np.ndarray]:
     with torch.inference_mode():
         outputs = seq.hand_outputs(hand_model)
     return {s: o.vertices.detach().double().numpy() for s, o in outputs.items()}
@@ -460,7 +489,7 @@ def _posed(seq: HOISequence, hand_model) -> dict[str, np.ndarray]:  # noqa: ANN0
 
 def lift_above_table(
     seq: HOISequence,
-    hand_model,  # noqa: ANN001 - HandModel
+    hand_model: HandModel,
     margin: float = 0.0005,
     sigma: float = 2.0,
     vertices: dict[str, np.ndarray] | None = None,
@@ -486,7 +515,7 @@ def lift_above_table(
 
 def separate_hands(
     seq: HOISequence,
-    hand_model,  # noqa: ANN001 - HandModel
+    hand_model: HandModel,
     config: TrackConfig | None = None,
     vertices: dict[str, np.ndarray] | None = None,
     grip: dict[str, np.ndarray] | None = None,
@@ -494,13 +523,13 @@ def separate_hands(
     """A copy of ``seq`` whose two hands do not go through each other deeper than
     ``hand_gap``: on each frame where one does, both are moved apart (half each) along the
     mean normal of the other hand at the penetrating vertices
-    (:func:`hoisynth.eval.functional.mesh_penetration_depth`), by smooth translation offsets,
+    (:func:`hoisynth.geometry.penetration.mesh_penetration_depth`), by smooth translation offsets,
     re-measured for ``hand_passes`` passes (the other hand's vertices, every
     ``hand_stride``-th of the moved one). ``vertices``: side -> (T, V, 3) posed world vertices
     when the caller has them (updated in place). ``grip``: side -> (T,) how firmly each hand
     holds the object (contact vertices; 0: not holding): on a frame where one grips more, the
     other one moves away all the way, so the object keeps a hand."""
-    from hoisynth.eval.functional import mesh_penetration_depth, vertex_normals
+    from hoisynth.geometry.penetration import mesh_penetration_depth, vertex_normals
     from hoisynth.geometry.smoothing import gaussian_smooth
 
     cfg = config or TrackConfig()
