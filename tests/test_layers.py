@@ -37,6 +37,15 @@ KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {
         "the caption writer checks a pick-place-repeat sentence with the prompt parser "
         "(_says_repeat); the narrator's rewrite as a table (issue 15) drops the check"
     ),
+    ("hoisynth.refine_track", "hoisynth.eval.physical"): (
+        "the contact-consistent post-processing measures holds with the physical metrics' exact "
+        "object distances (prepare_object) so that it and the evaluation agree on contact; "
+        "moving PreparedObject (with eval/_scanline.py) to geometry/ removes it"
+    ),
+    ("hoisynth.eval.benchmark", "hoisynth.sim.evaluate"): (
+        "the benchmark's --physics columns run the simulator, which reports with eval.report; "
+        "the CLI passing sim.evaluate.physics_columns in (as a callable) removes it"
+    ),
 }
 
 

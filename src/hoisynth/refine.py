@@ -26,12 +26,23 @@ vector, so the hands are posed once and each pass costs one grid query per hand.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from hoisynth.data.sequence import HandTrack, HOISequence
+from hoisynth.geometry.contact import (
+    CONTACT_DISTANCE_M,
+    HOLD_MIN_VERTICES,
+    LIFT_M,
+    NEEDS_HAND_SPEED_M_S,
+)
 from hoisynth.geometry.mesh import ObjectMesh
+
+if TYPE_CHECKING:
+    from hoisynth.geometry.sdf_grid import SDFGrid
+    from hoisynth.hands.base import HandModel
 
 
 @dataclass(frozen=True)
@@ -60,11 +71,11 @@ class RefineConfig:
 
     max_depth: float = 0.002
     contact_gap: float = 0.003
-    contact_threshold: float = 0.005
-    contact_vertices: int = 10
+    contact_threshold: float = CONTACT_DISTANCE_M
+    contact_vertices: int = HOLD_MIN_VERTICES
     reach: float = 0.05
-    lift: float = 0.005
-    speed: float = 0.05
+    lift: float = LIFT_M
+    speed: float = NEEDS_HAND_SPEED_M_S
     angular_speed_deg: float = 30.0
     sigma: float = 1.5
     passes: int = 3
@@ -76,7 +87,10 @@ class RefineConfig:
 
 
 def unsupported_frames(
-    seq: HOISequence, lift: float = 0.005, speed: float = 0.05, angular_speed_deg: float = 30.0
+    seq: HOISequence,
+    lift: float = LIFT_M,
+    speed: float = NEEDS_HAND_SPEED_M_S,
+    angular_speed_deg: float = 30.0,
 ) -> np.ndarray:
     """(T,) bool: frames on which the object needs a hand: it is off the table (its lowest
     vertex more than ``lift`` above z = 0) or moving (faster than ``speed`` m/s or
@@ -101,7 +115,7 @@ def unsupported_frames(
     return need
 
 
-def object_sdf(mesh: ObjectMesh, config: RefineConfig | None = None):  # noqa: ANN201 - SDFGrid
+def object_sdf(mesh: ObjectMesh, config: RefineConfig | None = None) -> SDFGrid:
     """The signed-distance grid :func:`refine_contacts` works on (padding covers ``reach``);
     build it once per object and pass it to every sequence of that object."""
     from hoisynth.data.builtin_meshes import shipped_sdf
@@ -122,10 +136,10 @@ def grid_padding(config: RefineConfig) -> float:
 def refine_contacts(
     seq: HOISequence,
     mesh: ObjectMesh,
-    hand_model,  # noqa: ANN001 - HandModel (flat_hand_mean=True or with encode_hand_pose)
+    hand_model: HandModel,
     grasp_frame: int = 0,
     config: RefineConfig | None = None,
-    sdf=None,  # noqa: ANN001 - optional SDFGrid of ``mesh`` in its own frame
+    sdf: SDFGrid | None = None,
     holders: tuple[str, ...] | None = None,
     vertices: dict[str, torch.Tensor] | None = None,
 ) -> HOISequence:
@@ -223,7 +237,7 @@ def refine_contacts(
 def _contact_frames(
     seq: HOISequence,
     hand_verts: dict[str, torch.Tensor],
-    sdf,  # noqa: ANN001
+    sdf: SDFGrid,
     cfg: RefineConfig,
     needed: int,
 ) -> dict[str, np.ndarray]:
@@ -241,7 +255,7 @@ def _contact_frames(
 def _settle_after_release(
     seq: HOISequence,
     hand_verts: dict[str, torch.Tensor],
-    sdf,  # noqa: ANN001
+    sdf: SDFGrid,
     grasp_frame: int,
     cfg: RefineConfig,
     needed: int,

@@ -47,11 +47,23 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from hoisynth.errors import EvaluationError
+from hoisynth.geometry.contact import (
+    CONTACT_DISTANCE_M,
+    CONTACT_MIN_VERTICES,
+    LIFT_M,
+    STILL_SPEED_M_S,
+)
+from hoisynth.geometry.penetration import mesh_penetration_depth, vertex_normals
+from hoisynth.text.prompt import says_put_down
+
+if TYPE_CHECKING:
+    from hoisynth.geometry.sdf_grid import SDFGrid
 
 __all__ = [
     "FUNCTIONAL_INFO",
@@ -117,10 +129,10 @@ FUNCTIONAL_INFO: dict[str, tuple[str, str, str]] = {
 class FunctionalConfig:
     """Thresholds of :func:`functional_metrics` (metres, seconds, degrees)."""
 
-    contact_threshold_m: float = 0.005
-    contact_min_vertices: int = 7
-    still_speed_m_s: float = 0.01
-    lift_m: float = 0.005
+    contact_threshold_m: float = CONTACT_DISTANCE_M
+    contact_min_vertices: int = CONTACT_MIN_VERTICES
+    still_speed_m_s: float = STILL_SPEED_M_S
+    lift_m: float = LIFT_M
     rest_tolerance_m: float = 0.01
     shake_swing_m: float = 0.015
     shake_min_oscillations: int = 2
@@ -157,34 +169,7 @@ class FunctionalMetrics:
 # Text: what the sentence asks for beyond the action class
 # ----------------------------------------------------------------------------------------------
 
-_PUT_VERBS = (
-    r"put|puts|putting|set|sets|setting|place|places|placing|placed|lay|lays|laying|laid|"
-    r"lower|lowers|lowering|lowered|return|returns|returning|returned|rest|rests|resting|"
-    r"rested|drop|drops|dropping|dropped|stand|stands|leave|leaves|leaving|bring|brings|brought"
-)
-_PUT_DOWN = re.compile(
-    rf"\b(?:{_PUT_VERBS})\b[^.;!?]*?\b(?:down|back|table)\b|\bput\s+down\b|\bset\s+down\b",
-    re.IGNORECASE,
-)
-_NOT_PUT_DOWN = re.compile(
-    r"\b(?:without|never|not|n't)\s+(?:\w+\s+){0,2}(?:putting|setting|placing|laying|"
-    r"put|set|place|lay)\b",
-    re.IGNORECASE,
-)
-_PUT_ACTIONS = ("pick_place_repeat", "move")
 _OWNER = r"(?:the|his|her|their|your|my|its)"
-
-
-def says_put_down(text: str | None, action: str | None = None) -> bool:
-    """Whether ``text`` says the object ends put down (on the table): a put-down verb phrase
-    ("puts it back", "sets it down", "lays it on the table", "returns it to the table"), not
-    negated ("without putting it down"), or an action that is placing (a repeated
-    pick-and-place, moving it to another place)."""
-    if not text:
-        return action in _PUT_ACTIONS
-    if _NOT_PUT_DOWN.search(text):
-        return False
-    return bool(_PUT_DOWN.search(text)) or action in _PUT_ACTIONS
 
 
 def handover_direction(text: str | None) -> str | None:
@@ -218,99 +203,6 @@ def pass_giver(text: str | None) -> str | None:
         return "left" if m.group(1).lower() == "right" else "right"
     m = re.search(r"\b(right|left)\b", text, re.I)
     return m.group(1).lower() if m else None
-
-
-# ----------------------------------------------------------------------------------------------
-# Geometry helpers
-# ----------------------------------------------------------------------------------------------
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(T, V, 3) unit area-weighted vertex normals of a (T, V, 3) mesh batch with (M, 3) faces
-    (outward for an outward-oriented mesh); one sparse product for all frames."""
-    from scipy import sparse
-
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    t, nv = v.shape[:2]
-    a, b, c = v[:, f[:, 0]], v[:, f[:, 1]], v[:, f[:, 2]]
-    e1, e2 = b - a, c - a
-    fn = np.stack(  # cross product (T, M, 3), length = 2 x area (np.cross is slower)
-        [
-            e1[..., 1] * e2[..., 2] - e1[..., 2] * e2[..., 1],
-            e1[..., 2] * e2[..., 0] - e1[..., 0] * e2[..., 2],
-            e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0],
-        ],
-        axis=-1,
-    )
-    rows = f.reshape(-1)
-    cols = np.repeat(np.arange(len(f)), 3)
-    incidence = sparse.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(nv, len(f)))
-    n = (incidence @ fn.transpose(1, 0, 2).reshape(len(f), -1)).reshape(nv, t, 3)
-    n = n.transpose(1, 0, 2)
-    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-
-
-def mesh_penetration_depth(
-    points: np.ndarray,
-    other_vertices: np.ndarray,
-    other_normals: np.ndarray,
-    max_depth: float = 0.05,
-    directions: bool = False,
-) -> tuple[np.ndarray, ...]:
-    """How deep points are inside a closed surface given by its vertices and outward normals:
-    per frame the deepest point's depth (m, 0 if none is inside), its index and the index of
-    the surface vertex nearest to it (both -1 if none).
-
-    A point is inside by ``d`` when its offset from the surface's nearest vertex, projected on
-    that vertex's normal, is ``-d`` < 0 (point-to-plane distance; for a dense mesh such as a
-    hand's 3,202 vertices it is close to the exact signed distance near the surface, and it
-    needs one k-d tree per frame instead of a mesh distance structure). Only points within the
-    other surface's bounding box are queried; depths beyond ``max_depth`` are not looked for.
-
-    Args:
-        points: (T, P, 3) query points.
-        other_vertices: (T, V, 3) the surface's vertices.
-        other_normals: (T, V, 3) their unit outward normals.
-        directions: also return (T, 3) the unit mean of the nearest normals of all the points
-            inside (0 where none is): the way out, steadier than the deepest point's normal.
-    """
-    from scipy.spatial import cKDTree
-
-    p = np.asarray(points, np.float64)
-    q = np.asarray(other_vertices, np.float64)
-    n = np.asarray(other_normals, np.float64)
-    t = p.shape[0]
-    depth = np.zeros(t)
-    index = np.full(t, -1, np.int64)
-    surface = np.full(t, -1, np.int64)
-    way_out = np.zeros((t, 3))
-    lo, hi = q.min(axis=1), q.max(axis=1)  # (T, 3)
-    p_lo, p_hi = p.min(axis=1), p.max(axis=1)
-    overlap = np.all((p_lo <= hi) & (p_hi >= lo), axis=1)
-    for i in np.nonzero(overlap)[0]:
-        box = np.all((p[i] >= lo[i]) & (p[i] <= hi[i]), axis=1)
-        if not box.any():
-            continue
-        cand = np.nonzero(box)[0]
-        # The surface's vertices near the candidates (a nearest vertex is within max_depth).
-        c_lo, c_hi = p[i, cand].min(axis=0) - max_depth, p[i, cand].max(axis=0) + max_depth
-        near = np.nonzero(np.all((q[i] >= c_lo) & (q[i] <= c_hi), axis=1))[0]
-        dist, k_near = cKDTree(q[i, near]).query(p[i, cand], distance_upper_bound=max_depth)
-        ok = np.isfinite(dist)
-        if not ok.any():
-            continue
-        cand, nearest = cand[ok], near[k_near[ok]]
-        signed = np.einsum("ij,ij->i", p[i, cand] - q[i, nearest], n[i, nearest])
-        k = int(signed.argmin())
-        if signed[k] < 0:
-            depth[i], index[i], surface[i] = -signed[k], cand[k], nearest[k]
-            if directions:
-                mean = n[i, nearest[signed < 0]].sum(axis=0)
-                way_out[i] = mean / max(float(np.linalg.norm(mean)), 1e-12)
-    if directions:
-        return depth, index, surface, way_out
-    return depth, index, surface
 
 
 def hand_hand_depth(
@@ -407,7 +299,7 @@ def _contact_counts(
     seq: object,
     verts: np.ndarray,
     threshold: float,
-    sdf=None,  # noqa: ANN001
+    sdf: SDFGrid | None = None,
 ) -> np.ndarray:
     """(T,) number of (T, V, 3) world hand vertices with signed distance <= ``threshold`` to
     the object: on ``sdf`` (an SDFGrid) when given, else exactly near the surface on the
@@ -431,7 +323,7 @@ def functional_metrics(
     hand_model: object,
     text: str | None = None,
     config: FunctionalConfig | None = None,
-    sdf=None,  # noqa: ANN001 - SDFGrid of the object in its own frame
+    sdf: SDFGrid | None = None,
 ) -> FunctionalMetrics:
     """The functional checks of a ``HOISequence`` (see the module docstring).
 

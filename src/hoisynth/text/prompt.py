@@ -40,6 +40,7 @@ __all__ = [
     "parse_action_from_text",
     "parse_hands_from_text",
     "parse_prompt",
+    "says_put_down",
 ]
 
 
@@ -274,3 +275,34 @@ def _passes_between_hands(lowered: str) -> bool:
             lowered,
         )
     )
+
+
+#: What "put it down" is said with (the functional metrics and the contact-consistent
+#: post-processing ask whether the text ends with the object put down).
+_PUT_VERBS = (
+    r"put|puts|putting|set|sets|setting|place|places|placing|placed|lay|lays|laying|laid|"
+    r"lower|lowers|lowering|lowered|return|returns|returning|returned|rest|rests|resting|"
+    r"rested|drop|drops|dropping|dropped|stand|stands|leave|leaves|leaving|bring|brings|brought"
+)
+_PUT_DOWN = re.compile(
+    rf"\b(?:{_PUT_VERBS})\b[^.;!?]*?\b(?:down|back|table)\b|\bput\s+down\b|\bset\s+down\b",
+    re.IGNORECASE,
+)
+_NOT_PUT_DOWN = re.compile(
+    r"\b(?:without|never|not|n't)\s+(?:\w+\s+){0,2}(?:putting|setting|placing|laying|"
+    r"put|set|place|lay)\b",
+    re.IGNORECASE,
+)
+_PUT_ACTIONS = ("pick_place_repeat", "move")
+
+
+def says_put_down(text: str | None, action: str | None = None) -> bool:
+    """Whether ``text`` says the object ends put down (on the table): a put-down verb phrase
+    ("puts it back", "sets it down", "lays it on the table", "returns it to the table"), not
+    negated ("without putting it down"), or an action that is placing (a repeated
+    pick-and-place, moving it to another place)."""
+    if not text:
+        return action in _PUT_ACTIONS
+    if _NOT_PUT_DOWN.search(text):
+        return False
+    return bool(_PUT_DOWN.search(text)) or action in _PUT_ACTIONS
