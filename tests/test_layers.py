@@ -46,6 +46,11 @@ KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {
         "the benchmark's --physics columns run the simulator, which reports with eval.report; "
         "the CLI passing sim.evaluate.physics_columns in (as a callable) removes it"
     ),
+    ("hoisynth.data.synth.generate", "hoisynth.scene.synth"): (
+        "`data synth --scenes` composes each sequence in a sampled scene (compose_in_scene); "
+        "passing the composer in from the CLI (a module-level function, picklable for the "
+        "worker processes) removes it"
+    ),
 }
 
 

@@ -124,8 +124,8 @@ def compose_in_scene(compose, spec, obj, grasps, kin, config,  # noqa: ANN001
         if goal is not None:
 
             def planner(start, yaw, seq_rng, _scene=scene, _goal=goal):  # noqa: ANN001, ANN202
-                return plan_goal_choreography(spec.active_hands, start, yaw, local, _scene, _goal,
-                                              seq_rng, cfg.margin)  # fmt: skip
+                return planner_or_raise(plan_goal_choreography(
+                    spec.active_hands, start, yaw, local, _scene, _goal, seq_rng, cfg.margin))  # fmt: skip
 
         # Later tries also redraw the sequence itself (grasp, timing, amplitudes).
         spec_try = spec if attempt == 0 else replace(spec, seed=int(rng.integers(2**31)))

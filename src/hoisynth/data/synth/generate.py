@@ -251,9 +251,11 @@ def compose_sequence(
     grasps: ObjectGrasps,
     kin: HandKinematics,
     config: SynthConfig,
-    planner: Callable[[np.ndarray, float, np.random.Generator], Choreography | None] | None = None,
+    planner: Callable[[np.ndarray, float, np.random.Generator], Choreography] | None = None,
 ) -> HOISequence:
-    """Build one sequence from its spec (deterministic given ``spec.seed``)."""
+    """Build one sequence from its spec (deterministic given ``spec.seed``). ``planner(start,
+    yaw, rng)`` replaces the action's choreography (a scene goal placement); it returns a plan
+    or raises when it finds none."""
     from hoisynth.data.texts import TextLabels, generate_texts
 
     rng = np.random.default_rng(spec.seed)
@@ -274,10 +276,8 @@ def compose_sequence(
     yaw = float(yaw or 0.0) + float(rng.normal(0.0, 0.12))
     start = np.array([rng.uniform(-0.06, 0.06), rng.uniform(0.0, 0.08), 0.0])
     height = float(obj.mesh.bounds[1][2])
-    if planner is not None:  # a scene goal placement (hoisynth.scene.synth)
-        from hoisynth.scene.synth import planner_or_raise
-
-        plan: Choreography = planner_or_raise(planner(start, yaw, rng))
+    if planner is not None:  # a scene goal placement (hoisynth.scene.synth): a plan, or it raises
+        plan: Choreography = planner(start, yaw, rng)
     else:
         plan = plan_choreography(spec.action, spec.active_hands, start, height, rng)
     fps = config.fps
