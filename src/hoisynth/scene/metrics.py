@@ -44,7 +44,11 @@ def penetration(vertices: np.ndarray, scene: Scene, threshold: float = COLLISION
     v = np.asarray(vertices, np.float64)
     if v.ndim == 2:
         v = v[None]
-    depth = np.maximum(-scene.sdf(v, exclude=exclude), 0.0).max(axis=1)  # (T,)
+    return _from_sdf(scene.sdf(v, exclude=exclude), threshold)
+
+
+def _from_sdf(sdf: np.ndarray, threshold: float) -> Penetration:
+    depth = np.maximum(-sdf, 0.0).max(axis=1)  # (T,) the deepest vertex per frame
     return Penetration(
         max_depth_mm=float(depth.max() * 1000.0),
         mean_depth_mm=float(depth.mean() * 1000.0),
@@ -70,25 +74,36 @@ def goal_reaching(final_position: np.ndarray, goal: GoalRegion,
 
 def sequence_scene_metrics(seq, scene: Scene, hand_model=None, goal: str | GoalRegion | None = None,  # noqa: ANN001
                            reference=None, threshold: float = COLLISION_DEPTH,  # noqa: ANN001
-                           frame_stride: int = 1) -> dict[str, float | bool | None]:  # fmt: skip
+                           frame_stride: int = 1, obstacles: bool = False) -> dict[str, float | bool | None]:  # fmt: skip
     """Hand-scene and object-scene penetration (+ goal reaching when ``goal`` is given) of a
     sequence. ``hand_model`` defaults to the one the sequence names (OpenHand for synthetic
-    data); ``reference`` is a sequence or (3,) end position for the FDE."""
+    data); ``reference`` is a sequence or (3,) end position for the FDE. ``obstacles`` adds
+    ``*_obstacle_collision``: the same with the table left out (wall, shelves, boxes)."""
     frames = np.arange(0, seq.num_frames, max(int(frame_stride), 1))
-    out: dict[str, float | bool | None] = {}
-    obj = penetration(seq.object_vertices_world()[frames], scene, threshold)
-    out.update({f"object_scene_{k}": v for k, v in asdict(obj).items()})
+    posed = {"object": seq.object_vertices_world()[frames].astype(np.float64)}
     if seq.present_sides:
         if hand_model is None:
             from hoisynth.hands import create
 
             hand_model = create(seq.hand_model, flat_hand_mean=True)
         outs = seq.hand_outputs(hand_model, frames)
-        verts = np.concatenate(
+        posed["hand"] = np.concatenate(
             [o.vertices.detach().double().numpy() for o in outs.values()], axis=1
         )
-        hand = penetration(verts, scene, threshold)
-        out.update({f"hand_scene_{k}": v for k, v in asdict(hand).items()})
+    table = tuple(p.name for p in scene.parts if p.label == "table")
+    rest = tuple(p.name for p in scene.parts if p.label != "table")
+    out: dict[str, float | bool | None] = {}
+    for what, v in posed.items():
+        if table and rest:  # the union's SDF as the min of the table's and the obstacles'
+            d_obs = scene.sdf(v, exclude=table)
+            d_all = np.minimum(d_obs, scene.sdf(v, exclude=rest))
+        else:
+            d_all, d_obs = scene.sdf(v), None
+        out.update(
+            {f"{what}_scene_{k}": val for k, val in asdict(_from_sdf(d_all, threshold)).items()}
+        )
+        if obstacles and d_obs is not None:
+            out[f"{what}_obstacle_collision"] = _from_sdf(d_obs, threshold).collision
     if goal is not None:
         region = scene.goal(goal) if isinstance(goal, str) else goal
         if reference is not None and hasattr(reference, "object_transl"):
@@ -145,18 +160,8 @@ def dataset_scene_report(folder, max_items: int | None = None, frame_stride: int
         if seq.hand_model not in hands:
             hands[seq.hand_model] = create(seq.hand_model, flat_hand_mean=True)
         goal = seq.labels.get("scene_goal")
-        row = sequence_scene_metrics(
-            seq, scene, hands[seq.hand_model], goal, frame_stride=frame_stride
-        )
-        obstacles = tuple(p.name for p in scene.parts if p.label == "table")
-        if len(obstacles) < len(scene.parts):
-            frames = np.arange(0, seq.num_frames, max(frame_stride, 1))
-            pen = penetration(seq.object_vertices_world()[frames], scene, exclude=obstacles)
-            row["object_obstacle_collision"] = pen.collision
-            if seq.present_sides:
-                outs = seq.hand_outputs(hands[seq.hand_model], frames)
-                v = np.concatenate([o.vertices.detach().double().numpy() for o in outs.values()], 1)
-                row["hand_obstacle_collision"] = penetration(v, scene, exclude=obstacles).collision
+        row = sequence_scene_metrics(seq, scene, hands[seq.hand_model], goal,
+                                     frame_stride=frame_stride, obstacles=True)  # fmt: skip
         row["scene_fallback"] = bool(seq.labels.get("scene_fallback", False))
         row["in_scene"] = "scene" in seq.metadata and len(scene.parts) > 1
         rows.append(row)
