@@ -329,3 +329,25 @@ def test_cli_reconstruct_end_to_end(tmp_path, hand) -> None:  # noqa: ANN001
                                    str(tmp_path / "out2")])  # fmt: skip
     assert res.exit_code == 2 and "keypoints_right/keypoints_left" in res.output
     assert not (tmp_path / "out2").exists()
+
+
+def test_contact_score_shape_change_and_contact_hypotheses() -> None:
+    from hoisynth.reconstruct.align import AlignResult, contact_ok, merge_alignments
+    from hoisynth.reconstruct.transitions import contact_score, hand_shape_change
+
+    d = np.array([[0.05, -0.002, 0.004, 0.08, 0.09], [0.01, 0.03, 0.02, 0.05, 0.06]])
+    np.testing.assert_allclose(contact_score(d, 2, sigma=0), [0.003, 0.015])
+    tips = np.zeros((8, 5, 3))
+    tips[5:, :, 0] = 0.02  # every tip moves 2 cm in the hand from frame 5 on
+    change = hand_shape_change(tips, grasp=0, first=4)
+    assert change[0] < 1e-3 and abs(change[-1] - 0.02) < 1e-3
+    pinch = np.array([0.002, 0.004, 0.05, 0.06, 0.07])  # thumb and index only
+    assert contact_ok(pinch, 0.01) and not contact_ok(pinch, 0.01, paper=True)
+    no_thumb = np.array([0.04, 0.004, 0.003, 0.002, 0.05])
+    assert contact_ok(no_thumb, 0.01) and not contact_ok(no_thumb, 0.01, paper=True)
+    a = AlignResult(offset=np.array([0.01, 0, 0]), hypotheses_met=True, penetration_after=0.001)
+    b = AlignResult(offset=np.array([0, 0.02, 0]), hypotheses_met=False, penetration_after=0.004)
+    m = merge_alignments({"right": a, "left": b})
+    np.testing.assert_allclose(m.offsets["left"], [0, 0.02, 0])
+    np.testing.assert_allclose(m.offset, [0.005, 0.01, 0])
+    assert not m.hypotheses_met and m.penetration_after == 0.004
