@@ -357,16 +357,9 @@ def test_export_model_keeps_what_sampling_needs(tiny_model, tmp_path) -> None:
     dest = export_model(tiny_model, tmp_path / "exported")
     assert sorted(p.name for p in (dest / "full").iterdir()) == ["config.json", "ema.safetensors"]
     exported = HOIPipeline.from_pretrained(dest)
-    assert exported.lengths_by_action and set(exported.lengths_by_action) <= {
-        "drink",
-        "handover",
-        "inspect",
-        "lift_place",
-        "pass",
-        "pick_place_repeat",
-        "pour",
-        "shake",
-    }
+    from hoisynth.data.synth.choreography import ACTIONS
+
+    assert exported.lengths_by_action and set(exported.lengths_by_action) <= set(ACTIONS)
     cfg = GenerationConfig(steps=2, refine_contacts=False)
     a = exported.generate_features("The person lifts the glass.", "glass_medium", 1, 0, cfg)
     assert torch.isfinite(a.full).all()
