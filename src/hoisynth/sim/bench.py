@@ -57,11 +57,13 @@ def run_bench(
     if controls:
         kinds["hands 10 cm up"] = lambda s: offset_hands(s, (0.0, 0.0, 0.10))
         kinds["opened hands"] = open_hands
+    from tqdm.auto import tqdm
+
     rows = []
     for robot in robots:
         for kind, change in kinds.items():
             results, secs = [], []
-            for seq in seqs:
+            for seq in tqdm(seqs, desc=f"{robot}, {kind}", unit="seq"):
                 sides = human_motion(seq).sides
                 t0 = time.perf_counter()
                 motion = human_motion(change(seq), sides=sides)

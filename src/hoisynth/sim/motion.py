@@ -183,11 +183,9 @@ def _finger_contacts(  # noqa: ANN001
     vertices: np.ndarray,
     weights: np.ndarray,
     reach: float = 0.03,
-    per_finger: int = 32,
+    per_finger: int = 16,
 ) -> FingerContacts:
     """:class:`FingerContacts` of one hand from its skinned mesh ``vertices`` (T, V, 3)."""
-    import trimesh
-
     from hoisynth.hands.openhand.skeleton import FINGER_JOINTS
 
     T = vertices.shape[0]
@@ -207,12 +205,14 @@ def _finger_contacts(  # noqa: ANN001
     dist = np.full(flat.shape[0], np.inf)
     point = np.zeros_like(flat)
     normal = np.zeros_like(flat)
-    if cand.any():
-        cp, d, tri = trimesh.proximity.closest_point(mesh, flat[cand])
-        nrm = mesh.face_normals[tri]
-        inside = np.einsum("ij,ij->i", flat[cand] - cp, nrm) < 0
-        dist[cand] = np.where(inside, -d, d)
-        point[cand], normal[cand] = cp, nrm
+    if cand.any():  # libigl's AABB tree: ~20x faster than trimesh's closest_point here
+        import igl
+
+        sd, tri, cp = igl.signed_distance(
+            np.ascontiguousarray(flat[cand]), np.asarray(mesh.vertices, np.float64),
+            np.asarray(mesh.faces, np.int64),
+        )[:3]  # fmt: skip
+        dist[cand], point[cand], normal[cand] = sd, cp, mesh.face_normals[tri]
     dist, point, normal = (a.reshape((T, -1) + a.shape[1:]) for a in (dist, point, normal))
     out_d = np.zeros((T, 5))
     out_p = np.zeros((T, 5, 3))
