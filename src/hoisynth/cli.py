@@ -54,6 +54,11 @@ recognizer_app = typer.Typer(
     help="The action-recognition evaluator (AR/FID/KID/DIV/MM features).", no_args_is_help=True
 )
 app.add_typer(recognizer_app, name="recognizer")
+evaluator_app = typer.Typer(
+    help="The motion-text evaluator (direction-aware AR, FID-MT, R-precision).",
+    no_args_is_help=True,
+)
+app.add_typer(evaluator_app, name="evaluator")
 
 
 def user_errors(fn: F) -> F:
@@ -103,6 +108,14 @@ ProtocolOption = Annotated[
         help="Physical-metric protocol: hoisynth (default), diffh2o or flowhoi (the papers' "
         "frames, hand aggregation and definitions; docs/benchmark.md); repeat or comma-separate "
         "for several side by side.",
+    ),
+]
+EvaluatorOption = Annotated[
+    str | None,
+    typer.Option(
+        "--evaluator",
+        help="Motion-text evaluator for AR dir / FID-MT / KID-MT / R-precision / matching score: "
+        "'default' (shipped), a path, or 'none'.",
     ),
 ]
 ShellVoxelsOption = Annotated[
@@ -662,10 +675,12 @@ def eval_cmd(
     mano_dir: ManoDirOption = None,
     protocol: ProtocolOption = None,
     shell_voxels: ShellVoxelsOption = False,
+    evaluator: EvaluatorOption = None,
     physics: PhysicsOption = None,
     physics_trials: PhysicsTrialsOption = 10,
 ) -> None:
-    """Physical, motion and text-controllability metrics of a folder of sequences."""
+    """Physical, motion and text-controllability metrics of a folder of sequences (with
+    --evaluator: the motion-text evaluator's columns too; with --physics: robot SR/HT)."""
     _check_output_file(out)
     from hoisynth.eval import evaluate_folder
     from hoisynth.eval.protocols import check_shell_voxels, parse_protocols
@@ -681,6 +696,7 @@ def eval_cmd(
         hand_model=_check_hand_name(hand_model),
         config=EvalConfig(protocols=protocols, shell_voxels=shell_voxels),
         mano_dir=mano_dir,
+        evaluator=None if evaluator in (None, "none") else evaluator,
     )
     for row, folder in (("reference", reference), ("generated", generated)):
         if robots and folder is not None and row in report.rows:
@@ -714,6 +730,10 @@ def benchmark(
     recognizer: Annotated[
         str, typer.Option(help="Action recognizer: 'default' or a path.")
     ] = "default",
+    evaluator: EvaluatorOption = "default",
+    bootstrap: Annotated[
+        int, typer.Option(help="Bootstrap resamples of the FID-MT / KID-MT intervals.")
+    ] = 200,
     frame_stride: Annotated[int, typer.Option(help="Physical metrics every Nth frame.")] = 1,
     workers: Annotated[int, typer.Option(help="Processes for the per-sequence metrics.")] = 1,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
@@ -756,6 +776,8 @@ def benchmark(
         samples_per_item=samples_per_item,
         reference_items=reference_items,
         recognizer=recognizer,
+        evaluator=None if evaluator in (None, "none") else evaluator,
+        bootstrap=bootstrap,
         eval=EvalConfig(
             physical=PhysicalConfig(frame_stride=frame_stride),
             protocols=protocols,
@@ -837,6 +859,68 @@ def recognizer_train(
         typer.echo(f"test accuracy {acc.accuracy:.3f}")
     except HoisynthError:
         typer.echo("no test split to report")
+
+
+@evaluator_app.command("train")
+@user_errors
+def evaluator_train(
+    data: Annotated[Path, typer.Option(help="Dataset folder with index.json.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="X.safetensors (+ X.json) to write.")],
+    epochs: Annotated[int, typer.Option(help="Training epochs.")] = 12,
+    split: Annotated[str, typer.Option(help="Split to train on.")] = "train",
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    threads: Annotated[int, typer.Option(help="Torch threads.")] = 1,
+    text_table: Annotated[
+        Path | None,
+        typer.Option(help="An .npz of texts and their MiniLM 'pooled' embeddings to reuse."),
+    ] = None,
+    mano_dir: ManoDirOption = None,
+) -> None:
+    """Train the motion-text evaluator (contrastive text alignment + action, direction, hands,
+    object-motion and contact heads) on ground-truth motions; all the synthetic action classes."""
+    _check_output_file(out)
+    from hoisynth.data.texts import ACTION_CLASSES
+    from hoisynth.eval.motion_text import MotionTextConfig, train_evaluator
+    from hoisynth.hands import HandModelSet
+
+    hands = HandModelSet(mano_dir, flat_hand_mean=False)
+    result = train_evaluator(
+        data, out, MotionTextConfig(epochs=epochs, seed=seed), split=split, hand_model=hands,
+        num_threads=threads, classes=sorted(ACTION_CLASSES), text_table=text_table,
+    )  # fmt: skip
+    v = result.validation
+    typer.echo(f"trained the evaluator in {result.seconds:.0f} s; saved {result.path}")
+    if v:
+        typer.echo(
+            f"validation ({v['num_val']} motions): action {v['action_accuracy']:.3f}, direction "
+            f"{v['direction_accuracy']:.3f}, R-precision top-1 {v['r_precision_top1']:.3f}, "
+            f"top-3 {v['r_precision_top3']:.3f}"
+        )
+
+
+@evaluator_app.command("eval")
+@user_errors
+def evaluator_eval(
+    data: Annotated[Path, typer.Option(help="Dataset folder with index.json.")],
+    evaluator: Annotated[str, typer.Option(help="'default' or an evaluator path.")] = "default",
+    split: Annotated[str, typer.Option(help="Split to evaluate.")] = "test",
+    reference_items: Annotated[
+        int, typer.Option(help="Training motions of the FID reference (0: none).")
+    ] = 500,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    mano_dir: ManoDirOption = None,
+) -> None:
+    """Ground truth through the evaluator: AR forward and time-reversed per action (next to the
+    recognizer's), direction accuracy, effective dimension, R-precision, the FID floor."""
+    from hoisynth.eval.motion_text import evaluate_evaluator, load_evaluator
+    from hoisynth.hands import HandModelSet
+
+    hands = HandModelSet(mano_dir, flat_hand_mean=False)
+    report = evaluate_evaluator(
+        load_evaluator(evaluator), data, split, "train" if reference_items > 0 else None,
+        max(reference_items, 1), hand_model=hands, seed=seed,
+    )  # fmt: skip
+    typer.echo(report.to_markdown())
 
 
 @recognizer_app.command("eval")

@@ -14,6 +14,12 @@ is the first row. Every row gets
   ground-truth training motions** (objects the test split never shows, so ground truth itself
   scores a small, non-zero FID: the floor a model can reach), DIV and MM
   (:mod:`hoisynth.eval.feature_metrics`);
+- the motion-text evaluator's metrics (:mod:`hoisynth.eval.motion_text`, ``evaluator``):
+  direction-aware AR (``ar_dir``: the action head names the item's action **and** the direction
+  head reads the motion forward), FID / KID on its embedding against the **class-matched**
+  reference (the reference resampled to the items' action mix) with percentile bootstrap 95%
+  intervals over items and reference, R-precision top-1/2/3 and the matching score of the
+  item's text (batches of 32), and the effective dimension of the row's embeddings;
 - seconds per generated sequence.
 
 Intervals: with ``repetitions = R >= 2`` generations per model (different seeds), a cell is the
@@ -51,7 +57,8 @@ from hoisynth.eval.report import (
 
 #: Columns of the Markdown table (the CSV/JSON have every metric).
 TABLE_METRICS: tuple[str, ...] = (
-    "ar", "fid", "kid", "div", "mm", "iv_cm3", "id_max_mm", "cr", "phy", "od", "sd",
+    "ar", "ar_dir", "fid", "fid_mt", "kid", "kid_mt", "r_top1", "r_top3", "match", "eff_dim",
+    "div", "mm", "iv_cm3", "id_max_mm", "cr", "phy", "od", "sd",
     "jerk_pos", "t_vel", "ge", "hand_total", "seconds",
 )  # fmt: skip
 
@@ -138,6 +145,8 @@ class BenchmarkConfig:
         samples_per_item: samples per item and repetition (>= 2 gives SD).
         reference_split, reference_items: ground-truth set for FID/KID (seeded subset).
         recognizer: recognizer path or ``"default"`` (the one shipped in the package).
+        evaluator: motion-text evaluator path, ``"default"`` (shipped) or None (no columns).
+        bootstrap: bootstrap resamples of the evaluator's FID / KID intervals.
         feature_repetitions: repetitions of the random pairs/subsets of DIV/MM/KID.
         eval: per-sequence evaluation settings (pitch, frame stride, ...).
         seed: seed of the item subset and of the generations.
@@ -157,6 +166,8 @@ class BenchmarkConfig:
     reference_split: str = "train"
     reference_items: int = 500
     recognizer: str = "default"
+    evaluator: str | None = "default"
+    bootstrap: int = 200
     feature_repetitions: int = 10
     eval: EvalConfig = field(default_factory=EvalConfig)
     seed: int = 0
@@ -224,6 +235,29 @@ def _feature_summary(
     return values, logits.argmax(axis=1), labels
 
 
+def _evaluator_summary(
+    evaluator,  # noqa: ANN001
+    seqs: list,
+    actions: list[str],
+    texts: list[str],
+    reference: tuple[np.ndarray, np.ndarray] | None,
+    cfg: BenchmarkConfig,
+    hand_model,  # noqa: ANN001
+) -> tuple[dict[str, Summary], np.ndarray]:
+    """The evaluator's columns of one row (bootstrap intervals where there are) and the
+    per-sequence hits of the direction-aware AR."""
+    from hoisynth.eval.motion_text import set_metrics
+
+    feats = evaluator.embed(seqs, hand_model)
+    values = set_metrics(evaluator, feats, actions, texts, reference, cfg.bootstrap, cfg.seed)
+    n = len(seqs)
+    row = {k: Summary(v, lo, hi, float("nan"), n if np.isfinite(lo) else 1)
+           for k, (v, lo, hi) in values.items()}  # fmt: skip
+    labels = evaluator.class_indices(actions)
+    hits = (feats.action_logits.argmax(1) == labels) & (feats.forward_prob > 0.5)
+    return row, hits.astype(np.float64)
+
+
 def run_benchmark(
     dataset_dir: str | Path,
     models: list[BenchmarkModel],
@@ -272,10 +306,19 @@ def run_benchmark(
         for m in models
     }
     ref_emb, _ = embed_sequences(recognizer, [directory / r.file for r in refs], hand)
+    evaluator = ev_reference = None
+    if cfg.evaluator is not None:
+        from hoisynth.eval.motion_text import load_evaluator, reference_set
+
+        evaluator = load_evaluator(cfg.evaluator)
+        ev_reference = reference_set(
+            evaluator, [directory / r.file for r in refs], [r.action for r in refs], hand
+        )
 
     gt = [HOISequence.load(directory / r.file) for r in items]
     names_gt = [Path(r.file).stem for r in items]
     actions = [r.action for r in items]
+    prompts = [truth.texts["detailed"][0] for truth in gt]
     t_start = time.perf_counter()
     gt_evals = evaluate_all(
         gt, names_gt, cfg.eval, cfg.workers, "eval ground truth", progress, cfg.mano_dir
@@ -296,6 +339,11 @@ def run_benchmark(
 
         sim_rows, _ = physics_columns(gt, cfg.physics, cfg.physics_trials, cfg.seed, progress)
         rows["ground truth"].update(sim_rows)
+    per_action_dir: dict[str, dict[str, float]] = {}
+    if evaluator is not None:
+        ev_row, hits = _evaluator_summary(evaluator, gt, actions, prompts, ev_reference, cfg, hand)
+        rows["ground truth"].update(ev_row)
+        per_action_dir["ground truth"] = _per_action_hits(hits, actions)
 
     for model in models:
         pipe = pipes[model.name]
@@ -308,6 +356,7 @@ def run_benchmark(
         )
         rep_rows: list[dict[str, Summary]] = []
         rep_feats: list[dict[str, float]] = []
+        rep_ev: list[dict[str, Summary]] = []
         records: list[dict[str, Any]] = []
         for rep in range(cfg.repetitions):
             seqs, seq_names, seq_actions, seconds = [], [], [], []
@@ -351,6 +400,15 @@ def run_benchmark(
                 recognizer, seqs, seq_actions, ref_emb, cfg, hand
             )
             rep_feats.append(feats)
+            if evaluator is not None:
+                item_texts = [prompts[i] for i in range(len(items))
+                              for _ in range(cfg.samples_per_item)]  # fmt: skip
+                ev_row, hits = _evaluator_summary(
+                    evaluator, seqs, seq_actions, item_texts, ev_reference, cfg, hand
+                )
+                rep_ev.append(ev_row)
+                if rep == 0:
+                    per_action_dir[model.name] = _per_action_hits(hits, seq_actions)
             if rep == 0:
                 records = report.per_sequence[model.name]
                 per_action[model.name] = _per_action(pred, labels, recognizer.classes)
@@ -363,6 +421,8 @@ def run_benchmark(
         rows[model.name] = _combine(rep_rows, rep_feats)
         if cfg.physics:
             rows[model.name].update(sim_rows)
+        if rep_ev:
+            rows[model.name].update(_combine_evaluator(rep_ev))
         per_seq[model.name] = records
     meta = {
         "dataset": str(directory),
@@ -373,6 +433,9 @@ def run_benchmark(
         "repetitions": cfg.repetitions,
         "samples_per_item": cfg.samples_per_item,
         "recognizer": str(cfg.recognizer),
+        "evaluator": None if cfg.evaluator is None else str(cfg.evaluator),
+        "bootstrap": cfg.bootstrap,
+        "per_action_ar_dir": per_action_dir,
         "frame_stride": cfg.eval.physical.frame_stride,
         "pitch_m": cfg.eval.physical.pitch_m,
         "protocols": list(cfg.eval.protocols),
@@ -448,6 +511,20 @@ def _per_action(pred: np.ndarray, labels: np.ndarray, classes: list[str]) -> dic
     return out
 
 
+def _per_action_hits(hits: np.ndarray, actions: list[str]) -> dict[str, float]:
+    acts = np.asarray(actions)
+    return {a: float(hits[acts == a].mean()) for a in sorted(set(actions))}
+
+
+def _combine_evaluator(rep_ev: list[dict[str, Summary]]) -> dict[str, Summary]:
+    """One repetition: its values and bootstrap intervals; several: the Student-t interval of
+    the mean over repetitions."""
+    if len(rep_ev) == 1:
+        return dict(rep_ev[0])
+    keys = dict.fromkeys(k for r in rep_ev for k in r)
+    return {k: summarize([r[k].mean for r in rep_ev if k in r]) for k in keys}
+
+
 def _combine(rep_rows: list[dict[str, Summary]], rep_feats: list[dict[str, float]]) -> dict:
     """One row from R repetitions (see the module docstring for the intervals)."""
     if len(rep_rows) == 1:
@@ -484,6 +561,13 @@ def save_benchmark(report: EvalReport, out: str | Path, command: str | None = No
         f"protocols {', '.join(protocols)}"
         f"{' (IV by surface-shell voxels)' if meta.get('shell_voxels') else ''}.\n"
     )
+    if meta.get("evaluator"):
+        text += (
+            f"AR dir, FID-MT, KID-MT, R@k, MM-Dist and eff. dim from the motion-text evaluator "
+            f"({meta['evaluator']}); FID-MT / KID-MT against the reference resampled to the "
+            f"items' action mix, ± half the percentile bootstrap 95% interval "
+            f"({meta['bootstrap']} resamples of items and reference).\n"
+        )
     from hoisynth.eval.functional import FUNCTIONAL_TABLE
 
     functional = [k for k in FUNCTIONAL_TABLE if any(k in r for r in report.rows.values())]

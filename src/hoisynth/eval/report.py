@@ -105,6 +105,23 @@ METRICS: dict[str, MetricInfo] = {
     "kid": MetricInfo("KID", "kernel", "lower", "Binkowski et al. 2018 (vs GT training motions)"),
     "div": MetricInfo("DIV", "feat", "closer", "DiffH2O Eq. 7 (closer to GT is better)"),
     "mm": MetricInfo("MM", "feat", "closer", "DiffH2O B.2 (closer to GT is better)"),
+    # the motion-text evaluator (hoisynth.eval.motion_text, hoisynth.eval.retrieval)
+    "ar_dir": MetricInfo("AR dir", "ratio", "higher", "motion-text evaluator: action + forward"),
+    "forward": MetricInfo("forward", "ratio", "higher", "motion-text evaluator: reads forward"),
+    "fid_mt": MetricInfo(
+        "FID-MT", "feat^2", "lower", "motion-text evaluator vs class-matched GT, bootstrap 95%"
+    ),
+    "fid_mt_unmatched": MetricInfo(
+        "FID-MT all", "feat^2", "lower", "motion-text evaluator vs the whole GT reference"
+    ),
+    "kid_mt": MetricInfo(
+        "KID-MT", "kernel", "lower", "motion-text evaluator vs class-matched GT, bootstrap 95%"
+    ),
+    "r_top1": MetricInfo("R@1", "ratio", "higher", "R-precision, batches of 32 (Guo et al.)"),
+    "r_top2": MetricInfo("R@2", "ratio", "higher", "R-precision, batches of 32 (Guo et al.)"),
+    "r_top3": MetricInfo("R@3", "ratio", "higher", "R-precision, batches of 32 (Guo et al.)"),
+    "match": MetricInfo("MM-Dist", "latent", "lower", "matching score (Guo et al.)"),
+    "eff_dim": MetricInfo("eff. dim", "count", "closer", "eigenvalues holding 99% variance"),
     "seconds": MetricInfo("s/seq", "s", "lower", "ours (generation time per sequence)"),
 }
 
@@ -497,6 +514,7 @@ def evaluate_folder(
     config: EvalConfig | None = None,
     progress: bool = False,
     mano_dir: str | Path | None = None,
+    evaluator: str | Path | None = None,
 ) -> EvalReport:
     """Evaluate every ``HOISequence`` in ``generated_dir`` (and ``reference_dir``).
 
@@ -509,6 +527,8 @@ def evaluate_folder(
         config: evaluation settings.
         progress: show a progress bar.
         mano_dir: MANO folder for MANO sequences (None: ``$HOISYNTH_MANO_DIR``).
+        evaluator: a motion-text evaluator (path or ``"default"``; None: no such columns) whose
+            columns are added to each row (:func:`add_evaluator_columns`).
 
     Returns:
         The :class:`EvalReport`; ``report.save(path)`` writes the Markdown/CSV/JSON files.
@@ -537,6 +557,73 @@ def evaluate_folder(
             it = tqdm(items, desc=f"eval {label}", unit="seq")
         return [evaluate_sequence(s, model_for(s), n, cfg) for n, s in it]
 
-    gen = run(_load_folder(generated_dir, "generated"), "generated")
-    ref = run(_load_folder(reference_dir, "reference"), "reference") if reference_dir else None
-    return build_report(gen, ref, cfg)
+    gen_items = _load_folder(generated_dir, "generated")
+    ref_items = _load_folder(reference_dir, "reference") if reference_dir else None
+    gen = run(gen_items, "generated")
+    ref = run(ref_items, "reference") if ref_items else None
+    report = build_report(gen, ref, cfg)
+    if evaluator is not None:
+        add_evaluator_columns(
+            report, evaluator, [s for _, s in gen_items],
+            [s for _, s in ref_items] if ref_items else None, model_for,
+        )  # fmt: skip
+    return report
+
+
+def add_evaluator_columns(
+    report: EvalReport,
+    evaluator: str | Path,
+    generated: Sequence[Any],
+    reference: Sequence[Any] | None,
+    hand_model: Any = None,
+    bootstrap: int = 200,
+    seed: int = 0,
+) -> None:
+    """Add the motion-text evaluator's columns (:func:`hoisynth.eval.motion_text.set_metrics`)
+    to the ``"generated"`` and ``"reference"`` rows of ``report``.
+
+    Actions come from each sequence's ``labels["action"]`` (AR and the class-matched FID need
+    them on every sequence), texts from its prompt (``texts["detailed"][0]``); FID / KID are
+    against the reference sequences when given.
+    """
+    from hoisynth.eval.motion_text import load_evaluator, set_metrics
+
+    model = load_evaluator(evaluator)
+
+    def labels(seqs: Sequence[Any]) -> tuple[list[str] | None, list[str] | None]:
+        actions = [s.labels.get("action") for s in seqs]
+        known = all(a in model.classes for a in actions)
+        prompts = [prompt_of(s) for s in seqs]
+        return (actions if known else None), (prompts if all(prompts) else None)
+
+    def embed(seqs: Sequence[Any]) -> Any:
+        if callable(hand_model):
+            return model.embed_raw([_raw(model, s, hand_model(s)) for s in seqs])
+        return model.embed(seqs, hand_model)
+
+    ref_feats = None
+    ref_set = None
+    if reference:
+        ref_feats = embed(reference)
+        ref_actions, _ = labels(reference)
+        ref_set = (ref_feats.embedding, np.asarray(ref_actions or ["?"] * len(reference)))
+    targets = [("generated", generated, None)]
+    if reference:
+        targets.insert(0, ("reference", reference, ref_feats))
+    for name, seqs, feats in targets:
+        if name not in report.rows:
+            continue
+        actions, prompts = labels(seqs)
+        feats = feats if feats is not None else embed(seqs)
+        against = None if name == "reference" else ref_set  # not the reference against itself
+        values = set_metrics(model, feats, actions, prompts, against, bootstrap, seed)
+        n = len(seqs)
+        for k, (v, lo, hi) in values.items():
+            report.rows[name][k] = Summary(v, lo, hi, float("nan"), n if math.isfinite(lo) else 1)
+    report.metadata["evaluator"] = str(evaluator)
+
+
+def _raw(model: Any, seq: Any, hand: Any) -> Any:
+    from hoisynth.eval.motion_text import motion_raw
+
+    return motion_raw(seq, hand, model.config.fps, model.config.max_frames)
