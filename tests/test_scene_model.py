@@ -14,9 +14,27 @@ from hoisynth.scene.encoders import build_scene_encoder
 from hoisynth.scene.features import collate_scene_inputs, prepare_scene_input
 from hoisynth.scene.model import SceneDiT
 
-# CPU-test sizes: 16x16x8 voxel patches (27 instead of 216 ViT tokens).
+# CPU-test sizes: 24x24x12 voxel patches (8 instead of 216 ViT tokens), 64 scene points.
+STEPS = 60
 SMALL = {"hidden_dim": 32, "token_dim": 32, "num_tokens": 8, "num_heads": 4, "vit_layers": 1,
-         "fourier_bands": 4, "fourier_dim": 16, "patch": (16, 16, 8)}  # fmt: skip
+         "fourier_bands": 4, "fourier_dim": 16, "patch": (24, 24, 12)}  # fmt: skip
+
+
+class _HashText:
+    """A stand-in label encoder (a fixed random vector per text): these tests are about the
+    geometry, and the MiniLM path is tested in test_scene.py."""
+
+    name, dim = "test-hash", 384
+
+    def encode(self, texts):  # noqa: ANN001, ANN202
+        from types import SimpleNamespace
+
+        vecs = [np.random.default_rng(sum(map(ord, t))).normal(size=self.dim) for t in texts]
+        vecs = [v / np.linalg.norm(v) for v in vecs]  # unit norm, like MiniLM's pooled output
+        return SimpleNamespace(pooled=torch.tensor(np.stack(vecs), dtype=torch.float32))
+
+
+TEXT = _HashText()
 
 
 def _tiny_dit(feature_dim: int = 3) -> DiTConfig:
@@ -50,11 +68,11 @@ def _box_scenes() -> tuple[list[Scene], torch.Tensor]:
 @pytest.mark.parametrize("kind", ["pointnet", "fused"])
 def test_briefly_trained_model_output_depends_on_the_scene(kind):
     """x-prediction of 'where the box is' (4 scenes): an untrained AdaLN-Zero DiT outputs 0 for
-    every scene; after 100 steps each scene's prediction is near its own box, not the others'."""
+    every scene; after STEPS (60) steps each scene's prediction is near its own box, not the others'."""
     torch.manual_seed(0)
     scenes, targets = _box_scenes()
     batch = collate_scene_inputs(
-        [prepare_scene_input(s, num_points=128, n_surface=1500) for s in scenes]
+        [prepare_scene_input(s, num_points=64, n_surface=1500, text_encoder=TEXT) for s in scenes]
     )
     model = SceneDiT(_tiny_dit(), build_scene_encoder(kind, **SMALL))
     frames = 6
@@ -66,9 +84,9 @@ def test_briefly_trained_model_output_depends_on_the_scene(kind):
     with torch.no_grad():
         untrained = model(probe_x, probe_t, probe_cond, batch)
     assert torch.count_nonzero(untrained) == 0  # AdaLN-Zero: the scene cannot matter yet
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=5e-3)
     scene2 = batch.repeat(2)
-    for _ in range(100):
+    for _ in range(STEPS):
         t = torch.rand(8)
         x = x0.repeat(2, 1, 1)
         xt = t[:, None, None] * x + (1 - t[:, None, None]) * torch.randn_like(x)
@@ -91,7 +109,10 @@ def test_cfg_batches_repeat_the_scene_and_bind_matches_forward():
     torch.manual_seed(0)
     scenes, _ = _box_scenes()
     batch = collate_scene_inputs(
-        [prepare_scene_input(s, num_points=64, n_surface=800) for s in scenes[:2]]
+        [
+            prepare_scene_input(s, num_points=64, n_surface=800, text_encoder=TEXT)
+            for s in scenes[:2]
+        ]
     )
     model = SceneDiT(_tiny_dit(), build_scene_encoder("fused", **SMALL)).eval()
     with torch.no_grad():

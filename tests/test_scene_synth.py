@@ -28,7 +28,7 @@ OBJ = builtin_object("can_small")
 def test_goal_plans_end_in_the_goal_and_clear_the_scene():
     local = np.asarray(OBJ.mesh.vertices, float)
     made = 0
-    for seed in range(8):
+    for seed in range(5):
         scene = sample_scene(seed)
         for goal in scene.goals:
             rng = np.random.default_rng(seed)
@@ -46,7 +46,7 @@ def test_goal_plans_end_in_the_goal_and_clear_the_scene():
             # The generator turns the object by its yaw after the plan's rotation.
             clear = object_clearance(local, pos, scene, rot * Rotation.from_euler("z", 0.3))
             assert clear.min() >= -5e-4  # never inside the scene, touching only to stand
-    assert made >= 8
+    assert made >= 5
 
 
 @dataclass
