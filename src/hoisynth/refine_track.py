@@ -191,6 +191,20 @@ def _pose_hand(
     return out.vertices.detach().double().numpy()
 
 
+def _near_distances(mesh: ObjectMesh, sdf, points: np.ndarray, threshold: float) -> np.ndarray:  # noqa: ANN001
+    """(N,) signed distances of (N, 3) object-frame points, exact (the mesh's own) where they
+    may be within ``threshold`` of the surface, else the grid's (certainly farther): the
+    trilinear grid of the 1-Lipschitz signed distance errs by at most sqrt(3) x its spacing, as
+    in the evaluation's contact test (:meth:`hoisynth.eval.physical.PreparedObject.
+    signed_distance_near`), without building the evaluation's voxel lattice."""
+    with torch.no_grad():
+        d = sdf.query(torch.as_tensor(points, dtype=torch.float32)).double().numpy()
+    near = d <= threshold + np.sqrt(3.0) * float(sdf.spacing) + 1e-4
+    if near.any():
+        d[near] = mesh.signed_distance(points[near])
+    return d
+
+
 def _lowest(mesh_v: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
     """(T,) z of the lowest object vertex for object poses (T, 3, 3), (T, 3)."""
     return (rot[:, 2, :] @ mesh_v.T).min(axis=1) + trans[:, 2]
@@ -252,12 +266,9 @@ def consistent_track(
     t_o = np.asarray(seq.object_transl, np.float64)
     mesh_v = np.asarray(mesh.vertices, np.float64)
     holds, counts = {}, {}
-    from hoisynth.eval.physical import prepare_object
-
-    prepared = prepare_object(mesh)  # exact distances near the surface, as the evaluation
     for s in sides:
         local = np.matmul(verts[s] - t_o[:, None], rot_o)  # R^T (v - t), row vectors
-        d = prepared.signed_distance_near(local.reshape(-1, 3), cfg.contact_threshold)
+        d = _near_distances(mesh, sdf, local.reshape(-1, 3), cfg.contact_threshold)
         d = d.reshape(local.shape[:2])
         counts[s] = (d <= cfg.contact_threshold).sum(axis=1)
         holds[s] = hold_runs(
