@@ -225,13 +225,21 @@ def _feature_summary(
     cfg: BenchmarkConfig,
     hand_model,  # noqa: ANN001
 ) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
-    from hoisynth.eval.feature_metrics import feature_metrics
-    from hoisynth.eval.recognition import class_indices, embed_sequences
+    from hoisynth.eval.feature_metrics import feature_metrics, top1_accuracy
+    from hoisynth.eval.recognition import embed_sequences
 
     emb, logits = embed_sequences(recognizer, seqs, hand_model)
-    labels = class_indices(recognizer, actions)
-    fm = feature_metrics(emb, logits, labels, ref_emb, cfg.feature_repetitions, cfg.seed)
+    # Actions the recognizer was not trained on (e.g. data v2's move / turn_over) get their own
+    # label codes after its C classes (for MM) and are left out of AR.
+    classes = list(recognizer.classes)
+    extra = sorted({a for a in actions if a not in classes})
+    codes = {c: i for i, c in enumerate(classes + extra)}
+    labels = np.array([codes[a] for a in actions], np.int64)
+    padded = np.concatenate([logits, np.full((len(logits), len(extra)), -1e9, logits.dtype)], 1)
+    fm = feature_metrics(emb, padded, labels, ref_emb, cfg.feature_repetitions, cfg.seed)
     values = {k: v for k, v in fm.as_dict().items() if k in FEATURE_METRIC_KEYS}
+    known = labels < len(classes)
+    values["ar"] = top1_accuracy(logits[known], labels[known]) if known.any() else float("nan")
     return values, logits.argmax(axis=1), labels
 
 
