@@ -242,3 +242,21 @@ def test_scene_picture_is_written(tmp_path):
         sample_scene(4), tmp_path / "scene.png", [np.array([[0, 0, 0], [0, 0.3, 0.3]])]
     )
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+
+
+def test_scene_inputs_are_cached_by_content(tmp_path):
+    from hoisynth.scene.features import cached_scene_input
+    from hoisynth.text import get_text_encoder
+
+    enc = get_text_encoder("minilm")
+    a = cached_scene_input(sample_scene(5), tmp_path, num_points=128, text_encoder=enc)
+    files = list(tmp_path.iterdir())
+    assert len(files) == 1
+    b = cached_scene_input(
+        Scene.from_dict(sample_scene(5).to_dict()), tmp_path, 128, enc
+    )  # same content
+    assert list(tmp_path.iterdir()) == files
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    np.testing.assert_array_equal(a.voxels, b.voxels)
+    cached_scene_input(sample_scene(6), tmp_path, 128, enc)
+    assert len(list(tmp_path.iterdir())) == 2

@@ -218,3 +218,21 @@ def collate_scene_inputs(inputs: list[SceneInput]) -> SceneBatch:
         mask[i, :k] = True
     vox = torch.from_numpy(np.stack([s.voxels for s in inputs]).astype(np.float32))
     return SceneBatch(xyz, geom, label, emb, mask, vox)
+
+
+def cached_scene_input(scene: Scene, cache_dir: str | Path, num_points: int = 1024,
+                       text_encoder=None) -> SceneInput:  # noqa: ANN001  # fmt: skip
+    """The scene's input from ``cache_dir`` (built and saved on first use): the data-time cache
+    of a dataset (e.g. ``DIR/scene_inputs``). Files are keyed by the scene's content, the point
+    count and the text encoder, so equal scenes share one file and nothing goes stale."""
+    import hashlib
+    import json
+
+    enc_name = getattr(text_encoder, "name", "minilm") if text_encoder is not None else "minilm"
+    key = json.dumps([scene.to_dict()["parts"], int(num_points), enc_name], sort_keys=True)
+    path = Path(cache_dir) / f"{hashlib.sha1(key.encode()).hexdigest()[:16]}_{num_points}.npz"
+    if path.is_file():
+        return load_scene_input(path)
+    scene_input = prepare_scene_input(scene, num_points, text_encoder)
+    save_scene_input(path, scene_input)
+    return scene_input
