@@ -78,3 +78,25 @@ def test_eval_physics_columns(tiny_dataset, tmp_path):
     assert rows["generated"]["ht_share_allegro"]["mean"] < 0.1
     bad = CliRunner().invoke(app, [*args[:-4], "--physics", "nao"])
     assert bad.exit_code == 2 and "unknown robot 'nao' in --physics" in bad.output
+
+
+def test_benchmark_report_prints_the_physics_table(tmp_path):
+    from hoisynth.eval.benchmark import save_benchmark
+    from hoisynth.eval.report import EvalReport, summarize
+
+    rows = {
+        "ground truth": {"ar": summarize([0.9]), "sr_allegro": summarize([1.0, 0.0])},
+        "model": {"ar": summarize([0.5]), "sr_allegro": summarize([0.0, 0.0])},
+    }
+    meta = dict(items=2, split="test", repetitions=1, samples_per_item=1, reference_items=2,
+                reference_split="train", frame_stride=1, pitch_m=0.005, protocols=["hoisynth"],
+                per_action_ar={"ground truth": {"drink": 1.0}, "model": {"drink": 0.0}},
+                physics={"robots": ["allegro"], "trials": 1})  # fmt: skip
+    report = EvalReport(rows=rows, per_sequence={}, metadata=meta)
+    text = save_benchmark(report, tmp_path / "bench.md")[0].read_text()
+    physics = text[text.index("Physics (") :]
+    assert (
+        "SR Allegro" in physics
+        and "| ground truth | 0.5" in physics
+        and "| model | 0 ± 0 |" in physics
+    )
