@@ -227,3 +227,23 @@ def test_shipped_evaluator_in_the_benchmark_and_eval(tiny_dataset):
     assert ref_row["ar_dir"].mean > gen_row["ar_dir"].mean
     assert ref_row["forward"].mean > 0.7 > 0.3 > gen_row["forward"].mean
     assert np.isfinite(gen_row["fid_mt_unmatched"].mean) and "fid_mt_unmatched" not in ref_row
+
+
+def test_benchmark_recognizer_columns_skip_unknown_actions(tiny_dataset):
+    from hoisynth.eval.benchmark import DEFAULT_RECOGNIZER, BenchmarkConfig, _feature_summary
+    from hoisynth.eval.recognition import embed_sequences, load_recognizer
+
+    rec = load_recognizer(DEFAULT_RECOGNIZER)
+    records = json.loads((tiny_dataset / "index.json").read_text())["sequences"][:4]
+    seqs = [HOISequence.load(tiny_dataset / r["file"]) for r in records]
+    ref, _ = embed_sequences(rec, seqs)
+    actions = [r["action"] for r in records]
+    cfg = BenchmarkConfig(feature_repetitions=1)
+    known, pred, _ = _feature_summary(rec, seqs, actions, ref, cfg, None)
+    # the same motions, two of them labelled with an action the recognizer does not know
+    mixed, _, labels = _feature_summary(rec, seqs, actions[:2] + ["turn_over"] * 2, ref, cfg, None)
+    ok = labels < len(rec.classes)  # the tiny data may hold v2's new actions too
+    assert not ok[2:].any() and labels[2] == labels[3] >= len(rec.classes)
+    expected = np.mean(pred[ok] == labels[ok]) if ok.any() else np.nan
+    assert mixed["ar"] == pytest.approx(expected, nan_ok=True)
+    assert known["fid"] == pytest.approx(mixed["fid"])
