@@ -159,3 +159,14 @@ def test_hands_through_each_other_are_separated(hand):
     assert depth(out).max() <= 0.003
     moved = np.linalg.norm(out.hands["right"].transl - seq.hands["right"].transl, axis=1)
     assert moved.max() < 0.05  # a push, not a throw
+
+
+def test_track_is_on_by_default_and_switchable():
+    from hoisynth.eval.benchmark import BenchmarkModel
+    from hoisynth.pipeline import GenerationConfig
+
+    assert GenerationConfig().contact_track is True
+    assert BenchmarkModel.parse("m=default").track is True
+    assert BenchmarkModel.parse("m=default,notrack").track is False
+    raw = BenchmarkModel.parse("m=default,raw")
+    assert raw.track is False and raw.refine is False
