@@ -20,6 +20,7 @@ File conventions (``hoisynth eval --generated DIR [--reference DIR]``):
 from __future__ import annotations
 
 import csv
+import inspect
 import io
 import json
 import math
@@ -584,7 +585,9 @@ def add_evaluator_columns(
 
     Actions come from each sequence's ``labels["action"]`` (AR and the class-matched FID need
     them on every sequence), texts from its prompt (``texts["detailed"][0]``); FID / KID are
-    against the reference sequences when given.
+    against the reference sequences when given. ``hand_model``: a hand model or
+    :class:`~hoisynth.hands.HandModelSet` for every sequence, a function ``seq -> model``, or
+    None (each sequence's own).
     """
     from hoisynth.eval.motion_text import load_evaluator, set_metrics
 
@@ -597,7 +600,7 @@ def add_evaluator_columns(
         return (actions if known else None), (prompts if all(prompts) else None)
 
     def embed(seqs: Sequence[Any]) -> Any:
-        if callable(hand_model):
+        if inspect.isfunction(hand_model):  # a per-sequence chooser (evaluate_folder's)
             return model.embed_raw([_raw(model, s, hand_model(s)) for s in seqs])
         return model.embed(seqs, hand_model)
 
