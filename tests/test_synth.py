@@ -48,16 +48,14 @@ def test_every_action_plan_is_well_formed(action: str) -> None:
     plan = plan_choreography(action, hands, np.array([0.0, 0.05, 0.0]), 0.1, rng)
     times = np.linspace(0, plan.duration, 200)
     pos, rot = plan.object_track.sample(times)
-    # The object is static on the table until the grasp, ends back on the table, upright
-    # (turned over: upside down, resting on its top, so its base is one height up).
+    # The object is static on the table until the grasp, ends back on the table, upright.
     before = times <= plan.grasp_time
     np.testing.assert_allclose(pos[before], pos[:1].repeat(before.sum(), 0), atol=1e-12)
-    if action == "turn_over":
-        assert abs(pos[-1, 2] - 0.1) < 1e-9 and abs(rot[-1].magnitude() - np.pi) < 1e-9
+    assert abs(pos[-1, 2]) < 1e-9 and rot[-1].magnitude() < 1e-9
+    if action == "turn_over":  # upside down on the way, its top never through the table
+        assert rot.magnitude().max() > 0.9 * np.pi
         up = rot.apply(np.array([0.0, 0.0, 0.1]))  # the object's top, relative to its base
         assert (pos[:, 2] + np.minimum(up[:, 2], 0.0)).min() >= -1e-9, "top through the table"
-    else:
-        assert abs(pos[-1, 2]) < 1e-9 and rot[-1].magnitude() < 1e-9
     if action == "move":
         assert np.linalg.norm(pos[-1, :2] - pos[0, :2]) > 0.1, "a move ends somewhere else"
     assert pos[:, 2].min() >= -1e-9, "the object must never go below the table"
@@ -130,6 +128,23 @@ def test_tiny_dataset_layout_and_labels(tiny_dataset) -> None:
         np.testing.assert_allclose(
             seq.object_transl[: g + 1], seq.object_transl[:1].repeat(g + 1, 0), atol=1e-6
         )
+
+
+def test_reused_grasps_give_the_same_sequences(tiny_dataset, tmp_path) -> None:
+    from conftest_data import tiny_config
+    from hoisynth.data.synth.generate import generate_dataset
+    from hoisynth.errors import HoisynthError
+
+    config = tiny_config(num_train=2, num_test=0)
+    config.grasps_from = str(tiny_dataset)
+    again = generate_dataset(tmp_path / "again", config, progress=False)
+    a = HOISequence.load(tiny_dataset / "train" / "000001.npz")
+    b = HOISequence.load(again / "train" / "000001.npz")
+    np.testing.assert_array_equal(a.hands["left"].hand_pose, b.hands["left"].hand_pose)
+    np.testing.assert_array_equal(a.object_orient, b.object_orient)
+    config.grasps_from = str(tmp_path / "nowhere")
+    with pytest.raises(HoisynthError, match="no grasps file"):
+        generate_dataset(tmp_path / "bad", config, progress=False)
 
 
 def test_generation_is_deterministic(tiny_dataset, tmp_path) -> None:

@@ -1261,6 +1261,10 @@ def data_synth(
             "goal placements (docs/scenes.md).",
         ),
     ] = False,
+    grasps_from: Annotated[
+        Path | None,
+        typer.Option(help="Reuse the grasps of this dataset folder (skips the slow grasp step)."),
+    ] = None,
 ) -> None:
     """Generate the synthetic HOI dataset (the embedded default training data)."""
     _check_output_folder(out)
@@ -1276,6 +1280,7 @@ def data_synth(
         workers=workers,
         objects=[o.strip() for o in objects.split(",")] if objects else None,
         scenes=scenes,
+        grasps_from=None if grasps_from is None else str(grasps_from),
     )
     path = generate_dataset(out, config)
     typer.echo(f"wrote {num + num_test} sequences to {path}")

@@ -308,22 +308,28 @@ def _plan_move(p: _Plan) -> None:
 
 
 def _plan_turn_over(p: _Plan) -> None:
-    """Lift high enough to roll the object upside down, then set it down on its top.
+    """Lift the object high, roll it upside down, hold it there, roll it back, put it down.
 
     One hand rolls it about the forearm (y) axis, two hands about the axis through both hands
-    (x). The object frame's origin is its base centre, so upside down it rests at z = height.
+    (x). It is set down upright again: a hand still holding an object that is set down upside
+    down would be under it, inside the table (every grasp whose hand reaches above the
+    object's top). The roll over is slower than the roll back.
     """
     p.step("lift")
-    p.lift_up(max(p.lift, 1.1 * p.object_height + 0.05))
+    p.lift_up(max(p.lift, 1.1 * p.object_height + 0.08))
     axis = "x" if p.active_hands == "both" else "y"
     roll = np.pi * (p.sign if p.sign != 0 else float(p.rng.choice([-1.0, 1.0])))
-    turned = Rotation.from_euler(axis, roll)
+    # Keyframes at 1/2 and 0.95 of the roll: slerp takes the short way, so a whole pi would
+    # leave the direction to rounding.
     half = Rotation.from_euler(axis, 0.5 * roll)
+    over = Rotation.from_euler(axis, 0.95 * roll)
     p.move(p.position + np.array([0.0, 0.0, 0.02]), half, duration=p.dur(0.6, 0.9))
-    p.move(p.position, turned, duration=p.dur(0.6, 0.9))
+    p.move(p.position, over, duration=p.dur(0.6, 0.9))
+    p.wait(p.dur(0.3, 0.6))
+    p.move(p.position, half, duration=p.dur(0.35, 0.5))
+    p.move(p.position, IDENTITY, duration=p.dur(0.35, 0.5))
     p.step("turn_over")
-    at = p.base + np.array([0.0, 0.0, p.object_height])
-    p.put_down(at=at, rotation=turned)
+    p.put_down()
     p.step("place", "table")
 
 

@@ -32,7 +32,7 @@ import json
 import multiprocessing as mp
 import multiprocessing.pool
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -82,6 +82,9 @@ class SynthConfig:
     objects: list[str] | None = None  # restrict to these object names (tests)
     texts_per_level: int = 5
     scenes: bool = False  # each sequence in a sampled scene (hoisynth.scene.synth)
+    #: a dataset folder (or its grasps.npz) whose grasps to reuse instead of synthesising them
+    #: (the slow half of generation; grasps depend only on the objects and the grasp settings).
+    grasps_from: str | None = None
 
 
 @dataclass
@@ -267,6 +270,10 @@ def compose_sequence(
     yaw = None
     for side in holders:
         options = grasps.by_side[side]
+        if spec.action == "turn_over":
+            # Rolled upside down, a hand that grasped from above would end under the object,
+            # inside the table: turn objects over with grasps from the side.
+            options = [g for g in options if g[0].approach[2] > -0.5] or options
         if yaw is not None:  # the second hand must agree with the yaw already chosen
             same = [g for g in options if abs(g[1] - yaw) < 1e-6]
             options = same or [g for g in options if g[0].region_kind != "handle"] or options
@@ -325,9 +332,12 @@ def compose_sequence(
                 Rotation.from_rotvec(grasp.global_orient).as_matrix().T @ approach
             )
             off_t = hold.end + rng.uniform(0.2, 0.3)
+            # After a turn-over the hand is rolled over: lift it clear before it unrolls on
+            # the way back to rest, so the fingers do not sweep through the table.
+            lift_off = 0.12 if spec.action == "turn_over" else 0.03
             wrist_track.add(
                 off_t,
-                p_e[0] - 0.06 * approach_e + np.array([0, 0, 0.03]),
+                p_e[0] - 0.06 * approach_e + np.array([0, 0, lift_off]),
                 Rotation.from_matrix(r_e[0]),
             )
             wrist_track.add(off_t + rng.uniform(0.45, 0.65), rest_pos, rest_rot)
@@ -497,6 +507,44 @@ def save_grasps(path: Path, grasps: dict[str, ObjectGrasps]) -> None:
     )
 
 
+def load_grasps(path: str | Path, names: Sequence[str]) -> dict[str, ObjectGrasps]:
+    """The grasps of ``names`` from a ``grasps.npz`` written by :func:`save_grasps`."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "grasps.npz"
+    if not path.is_file():
+        raise HoisynthError(f"no grasps file at {path}; give a dataset folder made by data synth")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise HoisynthError(f"cannot read grasps from {path} ({exc}); regenerate them") from exc
+    out = {name: ObjectGrasps(name, {side: [] for side in SIDES}) for name in names}
+    for i, name in enumerate(arrays["object_name"]):
+        if str(name) not in out:
+            continue
+        grasp = GraspResult(
+            side=str(arrays["side"][i]),
+            grasp_type=str(arrays["grasp_type"][i]),
+            region_kind=str(arrays["region_kind"][i]),
+            global_orient=arrays["global_orient"][i],
+            transl=arrays["transl"][i],
+            hand_pose=arrays["hand_pose"][i],
+            open_pose=arrays["open_pose"][i],
+            approach=arrays["approach"][i],
+            max_penetration=float(arrays["max_penetration"][i]),
+            fingers_in_contact=int(arrays["fingers_in_contact"][i]),
+            table_clearance=float("nan"),  # not saved; generation does not use it
+        )
+        out[str(name)].by_side[grasp.side].append((grasp, float(arrays["yaw"][i])))
+    missing = [n for n, og in out.items() if not all(og.by_side.values())]
+    if missing:
+        raise HoisynthError(
+            f"{path} has no grasps for {', '.join(missing[:3])}; drop --grasps-from to make them"
+        )
+    return out
+
+
 def generate_dataset(
     out_dir: str | Path, config: SynthConfig | None = None, progress: bool = True
 ) -> Path:
@@ -518,8 +566,9 @@ def generate_dataset(
     pool = _pool(config)
     try:
         mapper = pool.imap if pool is not None else map
-        grasps = {}
-        for og in tqdm(mapper(_worker_grasps, names), total=len(names), desc="grasps",
+        grasps = load_grasps(config.grasps_from, names) if config.grasps_from else {}
+        todo = [] if config.grasps_from else names
+        for og in tqdm(mapper(_worker_grasps, todo), total=len(todo), desc="grasps",
                        unit="obj", disable=not progress):  # fmt: skip
             grasps[og.name] = og
         jobs = [
