@@ -121,6 +121,18 @@ def test_recognizer_cli_reports_accuracy(tiny_dataset) -> None:
     result = CliRunner().invoke(app, ["recognizer", "eval", "--data", str(tiny_dataset), "--split", "train"])  # fmt: skip
     assert result.exit_code == 0, result.output
     assert "train accuracy" in result.output
+    # Sequences of actions the 8-class recognizer does not know are left out and said so.
+    import json
+
+    from hoisynth.eval.benchmark import DEFAULT_RECOGNIZER
+    from hoisynth.eval.recognition import load_recognizer
+
+    known = set(load_recognizer(DEFAULT_RECOGNIZER).classes)
+    train = [r for r in json.loads((tiny_dataset / "index.json").read_text())["sequences"]
+             if r["split"] == "train"]  # fmt: skip
+    kept = sum(r["action"] in known for r in train)
+    assert f"on {kept} sequences" in result.output
+    assert ("left out" in result.output) == (kept < len(train))
     bad = CliRunner().invoke(app, ["recognizer", "eval", "--data", str(tiny_dataset), "--recognizer", "/nonexistent"])  # fmt: skip
     assert bad.exit_code != 0 and "error" in bad.output.lower()
 

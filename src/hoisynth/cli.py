@@ -940,6 +940,9 @@ def recognizer_eval(
     hands = HandModelSet(mano_dir, flat_hand_mean=False)  # each sequence's own model
     acc = evaluate_recognizer(model, data, split, hand_model=hands)
     typer.echo(f"{split} accuracy {acc.accuracy:.4f} on {sum(acc.counts.values())} sequences")
+    if acc.skipped:
+        left_out = ", ".join(f"{n} {a}" for a, n in acc.skipped.items())
+        typer.echo(f"  left out (not recognizer classes): {left_out}")
     for name, value in acc.per_class.items():
         typer.echo(f"  {name:<18} {value:.3f}  (n={acc.counts[name]})")
 

@@ -32,6 +32,7 @@ import hashlib
 import json
 import math
 import time
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -643,6 +644,8 @@ class RecognitionAccuracy:
         counts: action -> number of sequences.
         confusion: (C, C) counts, row = true class, column = predicted, in ``classes`` order.
         classes: the recognizer's class names.
+        skipped: action -> number of sequences left out because the recognizer has no such
+            class (e.g. the 8-class recognizer on data with *move* and *turn over*).
     """
 
     accuracy: float
@@ -650,6 +653,7 @@ class RecognitionAccuracy:
     counts: dict[str, int]
     confusion: np.ndarray
     classes: list[str]
+    skipped: dict[str, int] = field(default_factory=dict)
 
 
 def evaluate_recognizer(
@@ -663,6 +667,14 @@ def evaluate_recognizer(
     """Top-1 accuracy (overall, per class, confusion) on the ``split`` records of a dataset."""
     dataset_dir = Path(dataset_dir)
     records = _records(dataset_dir, split)
+    known = set(recognizer.classes)
+    skipped = Counter(r.action for r in records if r.action not in known)
+    records = [r for r in records if r.action in known]
+    if not records:
+        raise EvaluationError(
+            f"no {split} sequence of {dataset_dir} has an action the recognizer knows "
+            f"({', '.join(recognizer.classes)}); train a recognizer on this data"
+        )
     labels = class_indices(recognizer, [r.action for r in records])
     feats = _dataset_features(
         dataset_dir, records, recognizer.config, hand_model, progress, f"features ({split})"
@@ -683,4 +695,5 @@ def evaluate_recognizer(
         counts={name: int(counts[i]) for i, name in enumerate(recognizer.classes)},
         confusion=confusion,
         classes=list(recognizer.classes),
+        skipped=dict(sorted(skipped.items())),
     )
