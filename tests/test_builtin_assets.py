@@ -142,12 +142,15 @@ def test_shipped_encodings_are_only_used_for_their_own_mesh() -> None:
 
 
 def test_generating_from_a_builtin_object_needs_no_mesh_library() -> None:
+    # The shipped SDF/BPS make the network path and the refinement mesh-library free; the
+    # contact-consistent track (on by default) measures exact distances near the surface
+    # with libigl, so this checks the pipeline without it.
     code = (
         "import sys\n"
         "from hoisynth.pipeline import HOIPipeline, GenerationConfig\n"
         "pipe = HOIPipeline.from_pretrained('default')\n"
         "pipe.generate('The person lifts the mug with the right hand.', 'mug_medium', 1, 0,\n"
-        "              GenerationConfig(steps=2))\n"
+        "              GenerationConfig(steps=2, contact_track=False))\n"
         "print(sorted(m for m in ('trimesh', 'igl', 'scipy.spatial', 'scipy.ndimage')\n"
         "             if m in sys.modules))\n"
     )

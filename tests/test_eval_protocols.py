@@ -156,7 +156,8 @@ def test_registry_and_parsing():
     with pytest.raises(EvaluationError, match="--protocol diffh2o"):
         Q.check_shell_voxels(("hoisynth",), True)
     cols = table_metrics(("hoisynth", "diffh2o"))
-    assert cols[5:11] == (
+    at = cols.index("iv_cm3")  # the physical block, after the evaluator's columns
+    assert cols[at : at + 6] == (
         "iv_cm3",
         "id_max_mm",
         "cr",

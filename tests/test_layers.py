@@ -37,10 +37,11 @@ KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {
         "the caption writer checks a pick-place-repeat sentence with the prompt parser "
         "(_says_repeat); the narrator's rewrite as a table (issue 15) drops the check"
     ),
-    ("hoisynth.refine_track", "hoisynth.eval.physical"): (
-        "the contact-consistent post-processing measures holds with the physical metrics' exact "
-        "object distances (prepare_object) so that it and the evaluation agree on contact; "
-        "moving PreparedObject (with eval/_scanline.py) to geometry/ removes it"
+    ("hoisynth.eval.motion_text", "hoisynth.eval.benchmark"): (
+        "the evaluator's training and evaluation take the dataset's records and the recognizer "
+        "path from the benchmark (split_records, _subset, DEFAULT_RECOGNIZER, deferred imports), "
+        "while the benchmark reports the evaluator's columns; moving those record helpers to "
+        "a small eval/records.py removes the cycle"
     ),
     ("hoisynth.eval.benchmark", "hoisynth.sim.evaluate"): (
         "the benchmark's --physics columns run the simulator, which reports with eval.report; "

@@ -261,9 +261,15 @@ def _evaluator_summary(
     n = len(seqs)
     row = {k: Summary(v, lo, hi, float("nan"), n if np.isfinite(lo) else 1)
            for k, (v, lo, hi) in values.items()}  # fmt: skip
-    labels = evaluator.class_indices(actions)
-    hits = (feats.action_logits.argmax(1) == labels) & (feats.forward_prob > 0.5)
-    return row, hits.astype(np.float64)
+    known = np.array([a in evaluator.classes for a in actions], dtype=bool)
+    labels = np.full(len(actions), -1, dtype=np.int64)
+    if known.any():
+        labels[known] = evaluator.class_indices(
+            [a for a, k in zip(actions, known, strict=True) if k]
+        )
+    hits = ((feats.action_logits.argmax(1) == labels) & (feats.forward_prob > 0.5)).astype(float)
+    hits[~known] = np.nan  # an action the evaluator has no class for (GRAB's pick_all): no AR
+    return row, hits
 
 
 def run_benchmark(
@@ -521,7 +527,7 @@ def _per_action(pred: np.ndarray, labels: np.ndarray, classes: list[str]) -> dic
 
 def _per_action_hits(hits: np.ndarray, actions: list[str]) -> dict[str, float]:
     acts = np.asarray(actions)
-    return {a: float(hits[acts == a].mean()) for a in sorted(set(actions))}
+    return {a: float(hits[acts == a].mean()) for a in sorted(set(actions))}  # NaN: no class
 
 
 def _combine_evaluator(rep_ev: list[dict[str, Summary]]) -> dict[str, Summary]:

@@ -937,12 +937,14 @@ def set_metrics(
     out: dict[str, tuple[float, float, float]] = {}
     n = feats.embedding.shape[0]
     if actions is not None:
-        labels = evaluator.class_indices(actions)
-        out["ar_dir"] = (
-            direction_aware_accuracy(feats.action_logits, feats.forward_prob, labels),
-            nan,
-            nan,
-        )
+        # AR over the motions whose action the evaluator has a class for (GRAB's "pick_all"
+        # has none): the others still count in every other column.
+        known = [i for i, a in enumerate(actions) if a in evaluator.classes]
+        if known:
+            labels = evaluator.class_indices([actions[i] for i in known])
+            logits = np.asarray(feats.action_logits)[known]
+            forward = np.asarray(feats.forward_prob)[known]
+            out["ar_dir"] = (direction_aware_accuracy(logits, forward, labels), nan, nan)
         out["forward"] = (float(np.mean(feats.forward_prob > 0.5)), nan, nan)
     if texts is not None and n >= 2:
         text_lat = evaluator.encode_texts(list(texts), text_encoder)
@@ -954,7 +956,10 @@ def set_metrics(
         out["eff_dim"] = (float(effective_dimension(feats.embedding)), nan, nan)
     if reference is not None and n >= 2:
         ref_emb, ref_actions = reference
-        out["fid_mt_unmatched"] = (fid(feats.embedding, ref_emb), nan, nan)
+        try:
+            out["fid_mt_unmatched"] = (fid(feats.embedding, ref_emb), nan, nan)
+        except EvaluationError:  # too few motions for a covariance (a handful of items)
+            out["fid_mt_unmatched"] = (nan, nan, nan)
         ref = ref_emb
         if actions is not None:
             try:

@@ -90,10 +90,16 @@ from hoisynth.geometry.contact import (
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.geometry.sdf_grid import grid_layout, grid_points
 
-try:  # libigl is a declared dependency; ObjectMesh falls back to trimesh without it
-    import igl as _igl
-except ImportError:  # pragma: no cover
-    _igl = None
+
+def _libigl():  # noqa: ANN202 - the igl module or None
+    """libigl, imported on first use (a declared dependency; ObjectMesh falls back to trimesh
+    without it). Not at import time: generating from a built-in object needs no mesh library."""
+    try:
+        import igl
+    except ImportError:  # pragma: no cover
+        return None
+    return igl
+
 
 __all__ = [
     "HandPhysicalMetrics",
@@ -270,10 +276,11 @@ class PreparedObject:
         q = np.ascontiguousarray(points, np.float64)
         if q.size == 0:
             return np.zeros(0)
-        if _igl is None or self.overlapping:
+        igl = _libigl()
+        if igl is None or self.overlapping:
             return self.mesh.signed_distance(q)
-        s, _, _, _ = _igl.signed_distance(
-            q, self._mesh_v, self._mesh_f, _igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
+        s, _, _, _ = igl.signed_distance(
+            q, self._mesh_v, self._mesh_f, igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
         )
         lat = self.lattice
         ijk = np.floor((q - lat.origin) / lat.pitch).astype(np.int64)
