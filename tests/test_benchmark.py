@@ -79,8 +79,11 @@ def test_benchmark_table_ground_truth_scores_what_it_should(
 
     models = [
         BenchmarkModel("two-stage", str(tiny_model), steps=4),
-        BenchmarkModel("two-stage guided", str(tiny_model), grasp_guidance=True, steps=4),
-        BenchmarkModel("single", str(single_stage_model), sampler="ddim", steps=4),
+        # The contact track is covered by the first row; the others skip it (time).
+        BenchmarkModel(
+            "two-stage guided", str(tiny_model), grasp_guidance=True, steps=4, track=False
+        ),
+        BenchmarkModel("single", str(single_stage_model), sampler="ddim", steps=4, track=False),
     ]
     cfg = BenchmarkConfig(
         split="train",

@@ -967,9 +967,13 @@ def set_metrics(
             except EvaluationError:
                 ref = None  # an evaluated action has no reference motion: no matched FID
         if ref is not None and len(ref) >= 2:
-            f, k = bootstrap_fid_kid(feats.embedding, ref, bootstrap, seed)
-            out["fid_mt"] = (f.value, f.low, f.high)
-            out["kid_mt"] = (k.value, k.low, k.high)
+            try:
+                f, k = bootstrap_fid_kid(feats.embedding, ref, bootstrap, seed)
+            except EvaluationError:  # degenerate covariances of a handful of motions
+                out["fid_mt"] = out["kid_mt"] = (nan, nan, nan)
+            else:
+                out["fid_mt"] = (f.value, f.low, f.high)
+                out["kid_mt"] = (k.value, k.low, k.high)
     return out
 
 
