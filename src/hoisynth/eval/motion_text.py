@@ -59,9 +59,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hoisynth._io import atomic_write_bytes, atomic_write_text
 from hoisynth.data.sequence import SIDES, HOISequence
 from hoisynth.errors import CheckpointError, EvaluationError, TrainingConfigError
+from hoisynth.eval._weights import save_with_sidecar, weight_paths
 from hoisynth.geometry import rotations
 
 if TYPE_CHECKING:
@@ -540,22 +540,14 @@ def _minilm() -> Any:
 
 # ---------------------------------------------------------------------------- save / load
 def _paths(path: str | Path) -> tuple[Path, Path]:
-    path = Path(path)
-    if path.suffix == ".safetensors":
-        return path, path.with_suffix(".json")
-    return path / "evaluator.safetensors", path / "evaluator.json"
+    return weight_paths(path, "evaluator")
 
 
 def save_evaluator(
     model: MotionTextEvaluator, path: str | Path, info: dict[str, Any] | None = None
 ) -> Path:
     """Write the weights and the JSON sidecar atomically; returns the weights path."""
-    from safetensors.torch import save
-
     weights, sidecar = _paths(path)
-    weights.parent.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    data = save(state)
     config = asdict(model.config)
     config["weights"] = list(config["weights"])
     meta = {
@@ -565,12 +557,9 @@ def save_evaluator(
         "classes": model.classes,
         "text_dim": model.text_dim,
         "text_encoder": "minilm",
-        "weights_sha256": hashlib.sha256(data).hexdigest(),
         "info": info or {},
     }
-    atomic_write_bytes(weights, data)
-    atomic_write_text(sidecar, json.dumps(meta, indent=1) + "\n")
-    return weights
+    return save_with_sidecar(model, weights, sidecar, meta)
 
 
 def load_evaluator(path: str | Path = "default") -> MotionTextEvaluator:

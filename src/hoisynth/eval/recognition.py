@@ -44,10 +44,10 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
-from hoisynth._io import atomic_write_bytes, atomic_write_text
 from hoisynth.data.index import DatasetIndex, DatasetIndexError, IndexRecord
 from hoisynth.data.sequence import SIDES, HOISequence
 from hoisynth.errors import CheckpointError, EvaluationError, TrainingConfigError
+from hoisynth.eval._weights import save_with_sidecar, weight_paths
 from hoisynth.geometry import rotations
 from hoisynth.hands import HandModelSet
 
@@ -329,22 +329,14 @@ def _run(
 # ---------------------------------------------------------------------------- save / load
 def recognizer_paths(path: str | Path) -> tuple[Path, Path]:
     """(weights, sidecar) of a recognizer path: ``X.safetensors`` + ``X.json``, or a folder."""
-    path = Path(path)
-    if path.suffix == ".safetensors":
-        return path, path.with_suffix(".json")
-    return path / "recognizer.safetensors", path / "recognizer.json"
+    return weight_paths(path, "recognizer")
 
 
 def save_recognizer(
     model: ActionRecognizer, path: str | Path, info: dict[str, Any] | None = None
 ) -> Path:
     """Write the weights and the JSON sidecar atomically; returns the weights path."""
-    from safetensors.torch import save
-
     weights, sidecar = recognizer_paths(path)
-    weights.parent.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    data = save(state)
     meta = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -352,13 +344,9 @@ def save_recognizer(
         "classes": model.classes,
         "feature_dim": model.config.feature_dim,
         "normalisation": "buffers feat_mean / feat_std in the weights",
-        "weights_sha256": hashlib.sha256(data).hexdigest(),
         "info": info or {},
     }
-    # Weights first: a crash between the two writes leaves a sidecar whose hash does not match.
-    atomic_write_bytes(weights, data)
-    atomic_write_text(sidecar, json.dumps(meta, indent=1) + "\n")
-    return weights
+    return save_with_sidecar(model, weights, sidecar, meta)
 
 
 def load_recognizer(path: str | Path) -> ActionRecognizer:
