@@ -33,10 +33,6 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 #: Known edges that break the rules, each with why it is still there and what removes it. The
 #: tests fail on any other, and on an entry that no longer exists (then delete it here).
 KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {
-    ("hoisynth.data.texts", "hoisynth.text.prompt"): (
-        "the caption writer checks a pick-place-repeat sentence with the prompt parser "
-        "(_says_repeat); the narrator's rewrite as a table (issue 15) drops the check"
-    ),
     ("hoisynth.eval.motion_text", "hoisynth.eval.benchmark"): (
         "the evaluator's training and evaluation take the dataset's records and the recognizer "
         "path from the benchmark (split_records, _subset, DEFAULT_RECOGNIZER, deferred imports), "

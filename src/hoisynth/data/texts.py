@@ -25,9 +25,10 @@ eight test objects were not used):
   ``"the <person|human|...> <takes|grabs|grips|grasps> the <object>."`` without a hand; the grasp
   captions here add the hand (synthetic labels know it) and keep the gender-neutral subjects.
 
-:func:`hoisynth.text.prompt.parse_hands_from_text` and ``parse_action_from_text`` read hands and
-action class back from a caption (for text-controllability checks like DiffH2O's Table 5; a test
-checks they give these labels on every caption written here). For a hand-to-hand pass
+:func:`hoisynth.text.prompt.parse_hands_from_text` and
+:func:`hoisynth.data.actions.parse_action_from_text` read hands and action class back from a
+caption (for text-controllability checks like DiffH2O's Table 5; a test checks they give these
+labels on every caption written here). For a hand-to-hand pass
 the text names both hands, so its hands read back as ``"both"``; :attr:`TextLabels.hands_used`
 gives that union, while :attr:`TextLabels.hands` may name the first hand.
 """
@@ -43,24 +44,11 @@ from typing import Any
 
 import numpy as np
 
+from hoisynth.data.actions import ACTION_CLASSES, parse_action_from_text
 from hoisynth.data.text_styles import SUBJECTS, Structures, hand_once
 from hoisynth.errors import AnnotationError
 
 LEVELS: tuple[str, ...] = ("simple", "detailed", "grasp")
-
-#: Action classes texts can be generated for.
-ACTION_CLASSES: tuple[str, ...] = (
-    "lift_place",
-    "pick_place_repeat",
-    "pass",
-    "handover",
-    "inspect",
-    "drink",
-    "pour",
-    "shake",
-    "move",
-    "turn_over",
-)
 
 #: Step verbs of an action plan. ``lift`` picks the object up if no hand holds it yet (else
 #: raises it; place: a height such as "chest"); ``place`` puts it down (place: where, None = back
@@ -703,8 +691,6 @@ def _detailed(labels: TextLabels, pick: _Picker) -> str:
 
 
 def _says_repeat(body: str) -> bool:
-    from hoisynth.text.prompt import parse_action_from_text  # the reader of these captions
-
     return parse_action_from_text(body) == "pick_place_repeat"
 
 
