@@ -30,27 +30,6 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 )
 
 
-#: Known edges that break the rules, each with why it is still there and what removes it. The
-#: tests fail on any other, and on an entry that no longer exists (then delete it here).
-KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {
-    ("hoisynth.eval.motion_text", "hoisynth.eval.benchmark"): (
-        "the evaluator's training and evaluation take the dataset's records and the recognizer "
-        "path from the benchmark (split_records, _subset, DEFAULT_RECOGNIZER, deferred imports), "
-        "while the benchmark reports the evaluator's columns; moving those record helpers to "
-        "a small eval/records.py removes the cycle"
-    ),
-    ("hoisynth.eval.benchmark", "hoisynth.sim.evaluate"): (
-        "the benchmark's --physics columns run the simulator, which reports with eval.report; "
-        "the CLI passing sim.evaluate.physics_columns in (as a callable) removes it"
-    ),
-    ("hoisynth.data.synth.generate", "hoisynth.scene.synth"): (
-        "`data synth --scenes` composes each sequence in a sampled scene (compose_in_scene); "
-        "passing the composer in from the CLI (a module-level function, picklable for the "
-        "worker processes) removes it"
-    ),
-}
-
-
 def module_files(src: Path = SRC) -> dict[str, Path]:
     """Dotted module name -> file of every module under ``src/hoisynth``."""
     out = {}
@@ -64,7 +43,10 @@ def module_files(src: Path = SRC) -> dict[str, Path]:
 
 def imports_of(name: str, path: Path, modules: dict[str, Path]) -> list[tuple[str, int]]:
     """(imported hoisynth module, line) of every import statement in the file. ``from A import
-    b`` names module ``A.b`` when that is a module, else ``A``."""
+    b`` names module ``A.b`` when that is a module, else ``A``. Importing ``hoisynth.a.b.c``
+    runs the packages ``hoisynth.a`` and ``hoisynth.a.b`` first, so those count too (not the
+    importer's own packages, which are already running, nor the root ``hoisynth``, whose
+    ``__init__`` imports only ``_version``; its two re-exports are lazy)."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found = []
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
@@ -81,7 +63,11 @@ def imports_of(name: str, path: Path, modules: dict[str, Path]) -> list[tuple[st
         else:
             continue
         found += [(t, node.lineno) for t in targets if t in modules and t != name]
-    return found
+    own = {name.rsplit(".", k)[0] for k in range(name.count(".") + 1)}
+    parents = [
+        (".".join(t.split(".")[:k]), line) for t, line in found for k in range(2, t.count(".") + 1)
+    ]
+    return found + [(p, line) for p, line in parents if p in modules and p not in own]
 
 
 def layer_of(module: str) -> int:
@@ -173,24 +159,38 @@ def test_the_checks_find_a_cycle_and_a_back_edge(tmp_path: Path) -> None:
     graph = import_graph(tmp_path)
     assert graph["hoisynth.data.b"] == {"hoisynth.data.a": 1}
     assert graph["hoisynth.pipeline"] == {"hoisynth.pipeline.core": 1}
-    assert cycles(graph) == [["hoisynth.data.a", "hoisynth.data.b", "hoisynth.pipeline.core"]]
+    assert cycles(graph) == [
+        ["hoisynth.data.a", "hoisynth.data.b", "hoisynth.pipeline", "hoisynth.pipeline.core"]
+    ]
     assert back_edges(graph) == [
-        "hoisynth.data.a:2 imports hoisynth.pipeline.core (layer 6 above 2)"
+        "hoisynth.data.a:2 imports hoisynth.pipeline (layer 6 above 2)",
+        "hoisynth.data.a:2 imports hoisynth.pipeline.core (layer 6 above 2)",
     ]
 
 
-def without_known_exceptions(graph: dict[str, dict[str, int]]) -> dict[str, dict[str, int]]:
-    missing = [e for e in KNOWN_EXCEPTIONS if e[1] not in graph.get(e[0], {})]
-    assert not missing, f"fixed, delete from KNOWN_EXCEPTIONS: {missing}"
-    return {
-        a: {b: n for b, n in e.items() if (a, b) not in KNOWN_EXCEPTIONS} for a, e in graph.items()
-    }
+def test_a_cycle_through_a_package_init_counts(tmp_path: Path) -> None:
+    """``t`` imports only ``models.v``, but that runs ``models/__init__``, which imports ``u``,
+    which imports ``t``: a loop no import statement names alone."""
+    pkg = tmp_path / "hoisynth"
+    for sub in ("models", "text"):
+        (pkg / sub).mkdir(parents=True)
+        (pkg / sub / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    (pkg / "models" / "__init__.py").write_text("from hoisynth.models.u import U\n")
+    (pkg / "models" / "u.py").write_text("from hoisynth.text import t\nU = 1\n")
+    (pkg / "models" / "v.py").write_text("V = 1\n")
+    (pkg / "text" / "t.py").write_text("from hoisynth.models.v import V\n")
+    graph = import_graph(tmp_path)
+    assert graph["hoisynth.text.t"] == {"hoisynth.models.v": 1, "hoisynth.models": 1}
+    assert graph["hoisynth.models.u"] == {"hoisynth.text.t": 1, "hoisynth.text": 1}
+    assert graph["hoisynth.models"] == {"hoisynth.models.u": 1}  # not its own package
+    assert cycles(graph) == [["hoisynth.models", "hoisynth.models.u", "hoisynth.text.t"]]
 
 
 @functools.cache
 def source_graph() -> dict[str, dict[str, int]]:
-    """The package's graph without the known exceptions (built once for both tests)."""
-    return without_known_exceptions(import_graph())
+    """The package's graph (built once for both tests)."""
+    return import_graph()
 
 
 def test_no_import_cycle_between_modules() -> None:

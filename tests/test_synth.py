@@ -253,3 +253,23 @@ def test_stage_dataset_windows_masks_and_conditions(tiny_dataset) -> None:
     np.testing.assert_allclose(back.numpy(), raw, atol=1e-5)
     test = HOIStageDataset(tiny_dataset, StageConfig(stage="full"), split="test")
     assert len(test) == 2
+
+
+def test_scenes_come_from_the_composer_passed_in(tiny_dataset, tmp_path) -> None:
+    """The data layer does not import the scene layer: ``data synth --scenes`` passes the
+    composer in, and a config asking for scenes without one (or the reverse) is refused."""
+    from conftest_data import tiny_config
+    from hoisynth.data.synth.generate import generate_dataset
+    from hoisynth.errors import HoisynthError
+    from hoisynth.scene.synth import compose_in_scene
+
+    config = tiny_config(num_train=1, num_test=0)
+    config.grasps_from = str(tiny_dataset)
+    with pytest.raises(HoisynthError, match="without SynthConfig.scenes"):
+        generate_dataset(tmp_path / "a", config, progress=False, composer=compose_in_scene)
+    config.scenes = True
+    with pytest.raises(HoisynthError, match="needs a scene composer"):
+        generate_dataset(tmp_path / "b", config, progress=False)
+    out = generate_dataset(tmp_path / "c", config, progress=False, composer=compose_in_scene)
+    seq = HOISequence.load(out / "train" / "000000.npz")
+    assert "scene" in seq.metadata and "scene_check" in seq.labels

@@ -284,8 +284,9 @@ def bench_eval(
     if data is None:
         return
     from hoisynth.data.sequence import HOISequence
-    from hoisynth.eval.benchmark import evaluate_all, split_records
+    from hoisynth.eval.benchmark import evaluate_all
     from hoisynth.eval.physical import PhysicalConfig
+    from hoisynth.eval.records import split_records
     from hoisynth.eval.report import EvalConfig
 
     records = split_records(data, split)
@@ -747,7 +748,7 @@ def benchmark(
     """Paper-style table: ground truth and models (AR, FID, KID, DIV, MM, physics, motion)."""
     _check_output_file(out)
     from hoisynth.eval.protocols import check_shell_voxels, parse_protocols
-    from hoisynth.sim.evaluate import parse_robots
+    from hoisynth.sim.evaluate import parse_robots, physics_columns
 
     robots = tuple(parse_robots(physics))
 
@@ -790,7 +791,7 @@ def benchmark(
         physics=robots,
         physics_trials=physics_trials,
     )
-    report = run_benchmark(data, models, cfg)
+    report = run_benchmark(data, models, cfg, physics_columns=physics_columns)
     command = "hoisynth " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     paths = save_benchmark(report, out, command)
     typer.echo(paths[0].read_text())
@@ -932,8 +933,7 @@ def recognizer_eval(
     mano_dir: ManoDirOption = None,
 ) -> None:
     """Top-1 accuracy (overall and per action) of a recognizer on a dataset split."""
-    from hoisynth.eval.benchmark import DEFAULT_RECOGNIZER
-    from hoisynth.eval.recognition import evaluate_recognizer, load_recognizer
+    from hoisynth.eval.recognition import DEFAULT_RECOGNIZER, evaluate_recognizer, load_recognizer
     from hoisynth.hands import HandModelSet
 
     model = load_recognizer(DEFAULT_RECOGNIZER if recognizer == "default" else recognizer)
@@ -1285,7 +1285,12 @@ def data_synth(
         scenes=scenes,
         grasps_from=None if grasps_from is None else str(grasps_from),
     )
-    path = generate_dataset(out, config)
+    composer = None
+    if scenes:  # the scene layer sits above the data layer: passed in
+        from hoisynth.scene.synth import compose_in_scene
+
+        composer = compose_in_scene
+    path = generate_dataset(out, config, composer=composer)
     typer.echo(f"wrote {num + num_test} sequences to {path}")
 
 

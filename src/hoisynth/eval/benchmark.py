@@ -35,14 +35,17 @@ reference ("dataset keyframe", DiffH2O Sec. 4.3).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hoisynth.data.index import DatasetIndex, DatasetIndexError, IndexRecord
 from hoisynth.errors import EvaluationError
+from hoisynth.eval.physics_labels import physics_keys, register_metrics
+from hoisynth.eval.recognition import DEFAULT_RECOGNIZER
+from hoisynth.eval.records import read_index, split_records, subset_records
 from hoisynth.eval.report import (
     FEATURE_METRIC_KEYS,
     METRICS,
@@ -178,34 +181,13 @@ class BenchmarkConfig:
     physics_trials: int = 10
 
 
-DEFAULT_RECOGNIZER = Path(__file__).resolve().parents[1] / "assets" / "recognizers" / "hands_object"
-
-
-def read_index(directory: str | Path) -> DatasetIndex:
-    """The dataset index of a folder, errors as :class:`EvaluationError`."""
-    try:
-        return DatasetIndex.read(directory)
-    except DatasetIndexError as exc:
-        raise EvaluationError(str(exc)) from None
-
-
-def split_records(directory: str | Path, split: str) -> list[IndexRecord]:
-    """The ``index.json`` records of one split of a dataset folder (clear error if none)."""
-    index = read_index(directory)
-    records = index.records(split)
-    if not records:
-        raise EvaluationError(
-            f"{directory} has no '{split}' sequences; pick another --split "
-            f"({', '.join(index.splits)})"
-        )
-    return records
-
-
-def _subset(records: list[IndexRecord], count: int | None, seed: int) -> list[IndexRecord]:
-    if count is None or count >= len(records):
-        return records
-    pick = np.sort(np.random.default_rng(seed).choice(len(records), int(count), replace=False))
-    return [records[i] for i in pick]
+#: The simulator's physics columns (:func:`hoisynth.sim.evaluate.physics_columns`): (sequences,
+#: robots, trials, seed, progress) -> (row summaries, per-sequence values). The caller passes it
+#: in, so that the evaluation layer does not import the simulator above it.
+PhysicsColumns = Callable[
+    [Sequence[Any], Sequence[str], int, int, bool],
+    tuple[dict[str, Summary], list[dict[str, float]]],
+]
 
 
 @dataclass
@@ -277,8 +259,12 @@ def run_benchmark(
     models: list[BenchmarkModel],
     config: BenchmarkConfig | None = None,
     progress: bool = True,
+    physics_columns: PhysicsColumns | None = None,
 ) -> EvalReport:
     """Evaluate ground truth and every model on the split's items; see the module docstring.
+
+    ``physics_columns`` computes the physics columns when ``config.physics`` names robots
+    (the CLI passes :func:`hoisynth.sim.evaluate.physics_columns`).
 
     Returns an :class:`EvalReport` (``.save(path)`` writes Markdown/CSV/JSON); its metadata
     holds per-action AR per row (``"per_action_ar"``) and the settings.
@@ -294,6 +280,11 @@ def run_benchmark(
     cfg = config or BenchmarkConfig()
     if cfg.repetitions < 1 or cfg.samples_per_item < 1:
         raise EvaluationError("repetitions and samples_per_item must be >= 1")
+    if cfg.physics and physics_columns is None:
+        raise EvaluationError(
+            "the benchmark's physics columns need the simulator; pass "
+            "physics_columns=hoisynth.sim.evaluate.physics_columns or no physics robots"
+        )
     names = [m.name for m in models]
     if len(set(names)) != len(names) or "ground truth" in names:
         raise EvaluationError(f"model names must be unique and not 'ground truth': {names}")
@@ -305,8 +296,10 @@ def run_benchmark(
             f"the sequences in {directory} are for the {index.hand_model!r} hand model, not "
             f"{hand_name!r}; pass --hand-model {index.hand_model}"
         )
-    items = _subset(split_records(directory, cfg.split), cfg.max_items, cfg.seed)
-    refs = _subset(split_records(directory, cfg.reference_split), cfg.reference_items, cfg.seed + 1)
+    items = subset_records(split_records(directory, cfg.split), cfg.max_items, cfg.seed)
+    refs = subset_records(
+        split_records(directory, cfg.reference_split), cfg.reference_items, cfg.seed + 1
+    )
     recognizer = load_recognizer(
         DEFAULT_RECOGNIZER if cfg.recognizer == "default" else cfg.recognizer
     )
@@ -349,8 +342,7 @@ def run_benchmark(
     rows["ground truth"].update({k: summarize([v]) for k, v in feats.items()})
     per_action["ground truth"] = _per_action(pred, labels, recognizer.classes)
     if cfg.physics:
-        from hoisynth.sim.evaluate import physics_columns
-
+        assert physics_columns is not None  # checked above
         sim_rows, _ = physics_columns(gt, cfg.physics, cfg.physics_trials, cfg.seed, progress)
         rows["ground truth"].update(sim_rows)
     per_action_dir: dict[str, dict[str, float]] = {}
@@ -427,8 +419,7 @@ def run_benchmark(
                 records = report.per_sequence[model.name]
                 per_action[model.name] = _per_action(pred, labels, recognizer.classes)
                 if cfg.physics:
-                    from hoisynth.sim.evaluate import physics_columns
-
+                    assert physics_columns is not None  # checked above
                     sim_rows, _ = physics_columns(
                         seqs, cfg.physics, cfg.physics_trials, cfg.seed, progress
                     )
@@ -590,10 +581,8 @@ def save_benchmark(report: EvalReport, out: str | Path, command: str | None = No
         text += report.to_markdown(functional)
     robots = (meta.get("physics") or {}).get("robots") or []
     if robots:
-        from hoisynth.sim.evaluate import PHYSICS_COLUMNS, register_metrics
-
         register_metrics(robots)
-        physics = [f"{c}_{r}" for r in robots for c in PHYSICS_COLUMNS]
+        physics = physics_keys(robots)
         text += (
             f"\nPhysics (`hoisynth/sim`, MuJoCo, {meta['physics']['trials']} trials per "
             "sequence; SR strict, SR lift = FlowHOI Eq. S11, HT over successes, HT share of "

@@ -62,6 +62,7 @@ from torch import nn
 from hoisynth.data.sequence import SIDES, HOISequence
 from hoisynth.errors import CheckpointError, EvaluationError, TrainingConfigError
 from hoisynth.eval._weights import save_with_sidecar, weight_paths
+from hoisynth.eval.records import split_records, subset_records
 from hoisynth.geometry import rotations
 
 if TYPE_CHECKING:
@@ -722,7 +723,6 @@ def train_evaluator(
     """
     from tqdm.auto import tqdm
 
-    from hoisynth.eval.benchmark import split_records
     from hoisynth.eval.retrieval import r_precision
 
     config = config or MotionTextConfig()
@@ -1026,7 +1026,6 @@ def evaluate_evaluator(
     """Ground truth through the evaluator (and the old recognizer): per action, AR forward and
     on the time-reversed motions, direction accuracy; overall, effective dimension, R-precision,
     matching score and the FID floor against the (class-matched) reference split."""
-    from hoisynth.eval.benchmark import DEFAULT_RECOGNIZER, split_records
     from hoisynth.eval.feature_metrics import class_matched_indices, effective_dimension, fid
 
     dataset_dir = Path(dataset_dir)
@@ -1041,9 +1040,9 @@ def evaluate_evaluator(
     texts = [table[it.texts[0]] for it in items]
     reference = None
     if reference_split is not None:
-        from hoisynth.eval.benchmark import _subset
-
-        refs = _subset(split_records(dataset_dir, reference_split), reference_items, seed + 1)
+        refs = subset_records(
+            split_records(dataset_dir, reference_split), reference_items, seed + 1
+        )
         ref_items, _ = load_items(
             dataset_dir, refs, evaluator.classes, evaluator.config, hand_model, progress,
             f"features ({reference_split})",
@@ -1066,7 +1065,7 @@ def evaluate_evaluator(
     overall["dir_acc"] = float(dir_ok.mean())
     old_f = old_r = None
     if recognizer is not None:
-        from hoisynth.eval.recognition import embed_sequences, load_recognizer
+        from hoisynth.eval.recognition import DEFAULT_RECOGNIZER, embed_sequences, load_recognizer
 
         rec = load_recognizer(DEFAULT_RECOGNIZER if recognizer == "default" else recognizer)
         seqs = [HOISequence.load(dataset_dir / r.file) for r in records]

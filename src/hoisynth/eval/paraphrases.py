@@ -175,8 +175,7 @@ def evaluate_paraphrases(
     import numpy as np
     from tqdm import tqdm
 
-    from hoisynth.eval.benchmark import DEFAULT_RECOGNIZER
-    from hoisynth.eval.recognition import embed_sequences, load_recognizer
+    from hoisynth.eval.recognition import DEFAULT_RECOGNIZER, embed_sequences, load_recognizer
 
     recognizer = recognizer or load_recognizer(DEFAULT_RECOGNIZER)
     from hoisynth.eval.functional import functional_metrics

@@ -56,6 +56,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "VARIANTS",
+    "DEFAULT_RECOGNIZER",
     "ActionRecognizer",
     "RecognitionAccuracy",
     "RecognizerConfig",
@@ -76,6 +77,8 @@ __all__ = [
 VARIANTS: tuple[str, ...] = ("hands", "hands_object")
 FORMAT = "hoisynth-action-recognizer"
 FORMAT_VERSION = 1
+#: The shipped recognizer (``"default"`` in the CLI and the benchmark).
+DEFAULT_RECOGNIZER = Path(__file__).resolve().parents[1] / "assets" / "recognizers" / "hands_object"
 _NUM_KEYPOINTS = 21
 _HANDS_DIM = len(SIDES) * _NUM_KEYPOINTS * 3
 _OBJECT_DIM = 3 + 6

@@ -79,7 +79,7 @@ def evaluate_text_following(
 
     from hoisynth.data.objects import list_builtin_objects
     from hoisynth.data.stats import hand_object_distances
-    from hoisynth.eval.benchmark import read_index
+    from hoisynth.eval.records import read_index
     from hoisynth.geometry.mesh import ObjectMesh
     from hoisynth.geometry.sdf_grid import SDFGrid
     from hoisynth.text.prompt import parse_hands_from_text

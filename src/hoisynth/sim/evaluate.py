@@ -22,18 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from hoisynth.errors import HoisynthError
+from hoisynth.eval.physics_labels import PHYSICS_COLUMNS, physics_keys, register_metrics
 
 __all__ = ["PHYSICS_COLUMNS", "parse_robots", "physics_columns", "physics_per_sequence"]
-
-#: column stem -> (label, unit, better)
-PHYSICS_COLUMNS: dict[str, tuple[str, str, str]] = {
-    "sr": ("SR", "ratio", "higher"),
-    "sr_lift": ("SR lift", "ratio", "higher"),
-    "ht": ("HT", "s", "higher"),
-    "ht_share": ("HT share", "ratio", "higher"),
-}
-
-_TITLE = {"allegro": "Allegro", "shadow": "Shadow"}
 
 
 def parse_robots(text: str | Sequence[str] | None) -> list[str]:
@@ -51,19 +42,6 @@ def parse_robots(text: str | Sequence[str] | None) -> list[str]:
                 f"{', '.join(ROBOT_NAMES)}"
             )
     return robots
-
-
-def register_metrics(robots: Sequence[str]) -> None:
-    """Add the physics columns' labels to :data:`hoisynth.eval.report.METRICS`."""
-    from hoisynth.eval.report import METRICS, MetricInfo
-
-    for robot in robots:
-        for stem, (label, unit, better) in PHYSICS_COLUMNS.items():
-            METRICS.setdefault(
-                f"{stem}_{robot}",
-                MetricInfo(f"{label} {_TITLE.get(robot, robot)}", unit, better,
-                           "FlowHOI supp. E, hoisynth.sim (MuJoCo)"),  # type: ignore[arg-type]
-            )  # fmt: skip
 
 
 def physics_per_sequence(
@@ -108,8 +86,7 @@ def physics_columns(
 
     register_metrics(robots)
     per = physics_per_sequence(sequences, robots, trials, seed, progress)
-    keys = [f"{stem}_{r}" for r in robots for stem in PHYSICS_COLUMNS]
-    rows = {k: summarize([p.get(k, math.nan) for p in per]) for k in keys}
+    rows = {k: summarize([p.get(k, math.nan) for p in per]) for k in physics_keys(robots)}
     return rows, per
 
 

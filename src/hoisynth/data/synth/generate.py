@@ -13,7 +13,8 @@ files, made kinematically:
    pre-shaped), close the fingers, and after the action release and retreat.
 4. **Scenes** (``SynthConfig.scenes``, ``data synth --scenes``): each sequence in a sampled scene,
    checked against its SDF, some lift-and-place sequences turned into goal placements
-   (:mod:`hoisynth.scene.synth`); without it the output is unchanged.
+   (:mod:`hoisynth.scene.synth`, which the caller passes in as ``composer``); without it the
+   output is unchanged.
 5. **Texts** at three levels (:mod:`hoisynth.data.texts`) and labels (action, hands, family,
    grasp frame) go with each sequence.
 
@@ -436,15 +437,22 @@ def draw_specs(config: SynthConfig) -> list[SequenceSpec]:
 _WORKER: dict[str, object] = {}
 
 
-def _worker_init(config: SynthConfig) -> None:
+#: A scene composer (``data synth --scenes``: :func:`hoisynth.scene.synth.compose_in_scene`):
+#: ``(compose_sequence, spec, obj, grasps, kin, config) -> HOISequence``. The caller passes it
+#: in (a module-level function, so that the worker processes can unpickle it), as the scene
+#: layer sits above the data layer.
+SceneComposer = Callable[..., HOISequence]
+
+
+def _worker_init(config: SynthConfig, composer: SceneComposer | None = None) -> None:
     from hoisynth.hands import create
     from hoisynth.hands.openhand import openhand_pose
 
     torch.set_num_threads(1)
     hand = create("openhand", flat_hand_mean=True)
     synth = GraspSynthesizer(hand, openhand_pose, config.grasp_steps, config.grasp_candidates)
-    _WORKER.update(hand=hand, synth=synth, kin=HandKinematics(hand, synth, openhand_pose),
-                   config=config)  # fmt: skip
+    kin = HandKinematics(hand, synth, openhand_pose)
+    _WORKER.update(hand=hand, synth=synth, kin=kin, config=config, composer=composer)
 
 
 def _worker_grasps(name: str) -> ObjectGrasps:
@@ -453,15 +461,14 @@ def _worker_grasps(name: str) -> ObjectGrasps:
 
 def _worker_sequence(job: tuple[SequenceSpec, ObjectGrasps, str]) -> dict[str, object]:
     spec, grasps, out_path = job
-    config = _WORKER["config"]
-    if config.scenes:  # type: ignore[attr-defined]
-        from hoisynth.scene.synth import compose_in_scene
-
-        seq = compose_in_scene(compose_sequence, spec, builtin_object(spec.object_name), grasps,
-                               _WORKER["kin"], config)  # fmt: skip
+    config: SynthConfig = _WORKER["config"]  # type: ignore[assignment]
+    kin: HandKinematics = _WORKER["kin"]  # type: ignore[assignment]
+    composer: SceneComposer | None = _WORKER["composer"]  # type: ignore[assignment]
+    obj = builtin_object(spec.object_name)
+    if composer is not None:  # data synth --scenes
+        seq = composer(compose_sequence, spec, obj, grasps, kin, config)
     else:
-        seq = compose_sequence(spec, builtin_object(spec.object_name), grasps, _WORKER["kin"],
-                               config)  # type: ignore[arg-type]  # fmt: skip
+        seq = compose_sequence(spec, obj, grasps, kin, config)
     seq.save(out_path)
     return {
         "file": str(Path(out_path).relative_to(Path(out_path).parents[1])),
@@ -475,11 +482,13 @@ def _worker_sequence(job: tuple[SequenceSpec, ObjectGrasps, str]) -> dict[str, o
     }
 
 
-def _pool(config: SynthConfig) -> multiprocessing.pool.Pool | None:
+def _pool(
+    config: SynthConfig, composer: SceneComposer | None = None
+) -> multiprocessing.pool.Pool | None:
     if config.workers <= 1:
-        _worker_init(config)
+        _worker_init(config, composer)
         return None
-    return mp.get_context("spawn").Pool(config.workers, _worker_init, (config,))
+    return mp.get_context("spawn").Pool(config.workers, _worker_init, (config, composer))
 
 
 def save_grasps(path: Path, grasps: dict[str, ObjectGrasps]) -> None:
@@ -546,12 +555,26 @@ def load_grasps(path: str | Path, names: Sequence[str]) -> dict[str, ObjectGrasp
 
 
 def generate_dataset(
-    out_dir: str | Path, config: SynthConfig | None = None, progress: bool = True
+    out_dir: str | Path,
+    config: SynthConfig | None = None,
+    progress: bool = True,
+    composer: SceneComposer | None = None,
 ) -> Path:
-    """Generate the dataset into ``out_dir`` (see the module docstring for the layout)."""
+    """Generate the dataset into ``out_dir`` (see the module docstring for the layout).
+    ``composer`` places each sequence in a scene; it is required with ``config.scenes`` (pass
+    :func:`hoisynth.scene.synth.compose_in_scene`) and refused without it."""
     from tqdm import tqdm
 
     config = config or SynthConfig()
+    if config.scenes and composer is None:
+        raise HoisynthError(
+            "SynthConfig.scenes needs a scene composer; pass "
+            "composer=hoisynth.scene.synth.compose_in_scene"
+        )
+    if composer is not None and not config.scenes:
+        raise HoisynthError(
+            "a scene composer was passed without SynthConfig.scenes; set scenes=True"
+        )
     out = Path(out_dir)
     if DatasetIndex.exists(out):
         raise HoisynthError(
@@ -563,7 +586,7 @@ def generate_dataset(
     if unknown:
         raise HoisynthError(f"unknown objects {sorted(unknown)}; see `hoisynth objects list`")
     t0 = time.time()
-    pool = _pool(config)
+    pool = _pool(config, composer)
     try:
         mapper = pool.imap if pool is not None else map
         grasps = load_grasps(config.grasps_from, names) if config.grasps_from else {}
