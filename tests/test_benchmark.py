@@ -161,16 +161,25 @@ def test_benchmark_cli_writes_the_table(tiny_dataset, tiny_model, tmp_path) -> N
     from typer.testing import CliRunner
 
     from hoisynth.cli import app
+    from hoisynth.eval.benchmark import MARKDOWN_BEGIN, MARKDOWN_END
 
     out = tmp_path / "bench" / "table"
+    doc = tmp_path / "doc.md"
+    doc.write_text(f"# Benchmark\n{MARKDOWN_BEGIN}\n{MARKDOWN_END}\nwords\n")
     args = ["benchmark", "--data", str(tiny_dataset), "--checkpoint", str(tiny_model),
             "--split", "train", "--items", "2", "--reference-items", "4", "--frame-stride", "10",
             "--out", str(out)]  # fmt: skip
-    result = CliRunner().invoke(app, args)
+    result = CliRunner().invoke(app, [*args, "--markdown", str(doc)])
     assert result.exit_code == 0, result.output
     text = (tmp_path / "bench" / "table.md").read_text()
     assert "| ground truth |" in text and f"| {tiny_model.name} |" in text
     assert "Command: `hoisynth" in text
+    assert text.strip() in doc.read_text() and doc.read_text().endswith("words\n")
+    (tmp_path / "bare.md").write_text("no markers\n")
+    bad = CliRunner().invoke(app, [*args[:-1], str(tmp_path / "b3"), "--markdown",
+                                   str(tmp_path / "bare.md")])  # fmt: skip
+    assert bad.exit_code != 0 and "add them or name a new file" in bad.output
+    assert not (tmp_path / "b3.md").exists()
     bad = CliRunner().invoke(app, [*args[:-2], "--out", str(tmp_path / "b2"), "--model", "oops"])
     assert bad.exit_code != 0 and "NAME=PATH" in bad.output
     assert not (tmp_path / "b2.md").exists()

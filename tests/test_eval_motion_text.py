@@ -201,7 +201,7 @@ def test_errors(trained, dataset, tmp_path):
 # ---------------------------------------------------------------------------- the shipped one
 def test_shipped_evaluator_in_the_benchmark_and_eval(tiny_dataset):
     from hoisynth.data.texts import ACTION_CLASSES
-    from hoisynth.eval.benchmark import BenchmarkConfig, run_benchmark
+    from hoisynth.eval.benchmark import REVERSED_GT, BenchmarkConfig, run_benchmark
     from hoisynth.eval.motion_text import DEFAULT_EVALUATOR
     from hoisynth.eval.physical import PhysicalConfig
     from hoisynth.eval.report import EvalConfig, EvalReport, add_evaluator_columns
@@ -211,10 +211,15 @@ def test_shipped_evaluator_in_the_benchmark_and_eval(tiny_dataset):
     assert model.classes == sorted(ACTION_CLASSES)
     cfg = BenchmarkConfig(split="train", max_items=4, reference_items=6, bootstrap=20,
                           eval=EvalConfig(physical=PhysicalConfig(frame_stride=10)),
-                          feature_repetitions=2)  # fmt: skip
+                          feature_repetitions=2, reversed_ground_truth=True)  # fmt: skip
     report = run_benchmark(tiny_dataset, [], cfg, progress=False)
     gt = report.rows["ground truth"]
     assert 0.5 <= gt["ar_dir"].mean <= 1.0 and gt["forward"].mean >= 0.75
+    # the time-reversed ground truth: embedding columns only, read backwards, not credited
+    assert list(report.rows) == ["ground truth", REVERSED_GT]
+    back = report.rows[REVERSED_GT]
+    assert back["forward"].mean <= 0.25 and back["ar_dir"].mean < gt["ar_dir"].mean
+    assert "ar" in back and "dfid_mt" in back and "iv_cm3" not in back
     assert 0 <= gt["r_top1"].mean <= gt["r_top3"].mean <= 1 and 0 <= gt["match"].mean <= 2
     assert gt["eff_dim"].mean >= 1 and report.metadata["evaluator"] == "default"
     # the eval command's columns: a reference row and a generated row (here: the motions reversed)

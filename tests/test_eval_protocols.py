@@ -271,3 +271,46 @@ def test_eval_cli_protocols(two_hand_fixture, tmp_path):
     )
     assert bad.exit_code == 2 and "unknown protocol 'grab'" in bad.output
     assert len(bad.output.strip().splitlines()) == 1
+
+
+def test_flowhoi_protocol_within_5_percent_of_exact_on_fixture(two_hand_fixture):
+    """FlowHOI's IV / ID / CR / IVU on every 6th frame of the fixture against an independent
+    computation: manifold3d boolean volumes, trimesh signed distances and mesh areas, with
+    FlowHOI's aggregation written out here (per hand over frames, mean over the hands)."""
+    seq, hand = two_hand_fixture
+    cfg = P.PhysicalConfig(pitch_m=0.0015, frame_stride=6)
+    values = Q.protocol_metrics(seq, hand, ["flowhoi"], cfg)
+    frames = np.arange(0, seq.num_frames, 6)
+    tm = seq.object_mesh_trimesh()
+    rot, transl = seq.object_rotations()[frames], np.asarray(seq.object_transl)[frames]
+    with torch.no_grad():
+        outs = seq.hand_outputs(hand, frames=frames)
+    per_hand = {"iv": [], "id": [], "cr": [], "ivu": []}
+    for out in outs.values():
+        hv, hf = out.vertices.double().numpy(), out.faces.numpy()
+        vols, depth_cm, ratio, area = [], [], [], []
+        for k in range(len(frames)):
+            ov = np.asarray(tm.vertices) @ rot[k].T + transl[k]
+            vols.append((_manifold(hv[k], hf) ^ _manifold(ov, tm.faces)).volume() * 1e6)
+            near = np.all((hv[k] >= ov.min(0) - 0.006) & (hv[k] <= ov.max(0) + 0.006), axis=1)
+            sd = (
+                trimesh.proximity.signed_distance(trimesh.Trimesh(ov, tm.faces), hv[k][near])
+                if near.any()
+                else np.zeros(0)
+            )  # vertices outside the box grown by 6 mm are farther than 5 mm
+            inside = sd[sd > 0]  # trimesh: positive inside
+            depth_cm.append(float(inside.mean()) * 100 if inside.size else 0.0)
+            ratio.append(float((sd >= -0.005).sum()) / hv.shape[1])
+            area.append(trimesh.Trimesh(hv[k], hf, process=False).area * 1e4)
+        vols, ratio = np.array(vols), np.array(ratio)
+        c = ratio > 0
+        per_hand["iv"].append(vols.mean())
+        per_hand["id"].append(np.mean(depth_cm))
+        per_hand["cr"].append(100 * ratio[c].mean())
+        per_hand["ivu"].append(np.mean(vols[c] / (ratio[c] * np.mean(area[:8]))))
+    expect = {k: float(np.mean(v)) for k, v in per_hand.items()}
+    assert expect["iv"] > 0.5 and expect["id"] > 0.05 and expect["cr"] > 1  # it does penetrate
+    assert values["flowhoi_iv_cm3"] == pytest.approx(expect["iv"], rel=0.05)
+    assert values["flowhoi_id_cm"] == pytest.approx(expect["id"], rel=0.05)
+    assert values["flowhoi_cr_pct"] == pytest.approx(expect["cr"], rel=0.05)
+    assert values["flowhoi_ivu"] == pytest.approx(expect["ivu"], rel=0.05)

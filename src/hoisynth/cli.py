@@ -744,9 +744,24 @@ def benchmark(
     shell_voxels: ShellVoxelsOption = False,
     physics: PhysicsOption = None,
     physics_trials: PhysicsTrialsOption = 10,
+    reversed_ground_truth: Annotated[
+        bool,
+        typer.Option(help="Also score the time-reversed ground truth (embedding columns)."),
+    ] = False,
+    markdown: Annotated[
+        Path | None,
+        typer.Option(
+            help="Also write the tables into this .md document, between its '<!-- hoisynth "
+            "benchmark: begin ... -->' and 'end' lines (a new file: the tables alone)."
+        ),
+    ] = None,
 ) -> None:
     """Paper-style table: ground truth and models (AR, FID, KID, DIV, MM, physics, motion)."""
     _check_output_file(out)
+    if markdown is not None:
+        from hoisynth.eval.benchmark import check_markdown_target
+
+        check_markdown_target(markdown)  # before any work
     from hoisynth.eval.protocols import check_shell_voxels, parse_protocols
     from hoisynth.sim.evaluate import parse_robots, physics_columns
 
@@ -790,10 +805,15 @@ def benchmark(
         mano_dir=None if mano_dir is None else str(mano_dir),
         physics=robots,
         physics_trials=physics_trials,
+        reversed_ground_truth=reversed_ground_truth,
     )
     report = run_benchmark(data, models, cfg, physics_columns=physics_columns)
     command = "hoisynth " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     paths = save_benchmark(report, out, command)
+    if markdown is not None:
+        from hoisynth.eval.benchmark import splice_markdown
+
+        paths.append(splice_markdown(markdown, paths[0].read_text(encoding="utf-8")))
     typer.echo(paths[0].read_text())
     typer.echo("wrote " + ", ".join(str(p) for p in paths))
 

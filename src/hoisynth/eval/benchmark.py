@@ -20,7 +20,14 @@ is the first row. Every row gets
   reference (the reference resampled to the items' action mix) with percentile bootstrap 95%
   intervals over items and reference, R-precision top-1/2/3 and the matching score of the
   item's text (batches of 32), and the effective dimension of the row's embeddings;
+  ``dfid_mt``, a model row's FID-MT minus ground truth's on the same items and the same
+  class-matched reference, with a paired bootstrap 95% interval (significant when it excludes
+  0; one sample per item);
 - seconds per generated sequence.
+
+With ``reversed_ground_truth`` a row "ground truth, time-reversed" scores every item's ground
+truth played backwards on the embedding columns only (its physical metrics are those of ground
+truth): what an evaluator that cannot tell the time direction would credit.
 
 Intervals: with ``repetitions = R >= 2`` generations per model (different seeds), a cell is the
 mean over repetitions and the Student-t 95% interval of that mean (as DiffH2O / FlowHOI report
@@ -65,6 +72,17 @@ TABLE_METRICS: tuple[str, ...] = (
     "jerk_pos", "t_vel", "ge", "hand_total", "seconds",
 )  # fmt: skip
 
+#: The Markdown report's tables: the embedding (text and realism) columns, the physical columns
+#: of the chosen protocols side by side (:func:`physical_table`), and the motion columns.
+FEATURE_TABLE: tuple[str, ...] = (
+    "ar", "ar_dir", "forward", "fid", "fid_mt", "dfid_mt", "kid_mt", "r_top1", "r_top2",
+    "r_top3", "match", "eff_dim", "div", "mm",
+)  # fmt: skip
+MOTION_TABLE: tuple[str, ...] = ("od", "sd", "jerk_pos", "t_vel", "ge", "hand_total", "seconds")
+
+#: The row of the time-reversed ground truth (``BenchmarkConfig.reversed_ground_truth``).
+REVERSED_GT = "ground truth, time-reversed"
+
 
 def table_metrics(protocols: tuple[str, ...] | list[str] = ("hoisynth",)) -> tuple[str, ...]:
     """:data:`TABLE_METRICS` with the physical block (IV, ID, CR) replaced by the columns of
@@ -75,6 +93,13 @@ def table_metrics(protocols: tuple[str, ...] | list[str] = ("hoisynth",)) -> tup
     at = TABLE_METRICS.index(block[0])
     rest = tuple(k for k in TABLE_METRICS if k not in block)
     return rest[:at] + protocol_columns(protocols) + rest[at:]
+
+
+def physical_table(protocols: tuple[str, ...] | list[str] = ("hoisynth",)) -> tuple[str, ...]:
+    """The physical table's columns: each protocol's IV / ID / CR (...) in order, then Phy."""
+    from hoisynth.eval.protocols import protocol_columns
+
+    return (*protocol_columns(protocols), "phy")
 
 
 @dataclass(frozen=True)
@@ -160,6 +185,8 @@ class BenchmarkConfig:
         physics: robots to simulate every row's motions on (``hoisynth.sim.evaluate``: SR,
             SR lift, HT, HT share per robot; first repetition only); empty for none.
         physics_trials: simulation trials per sequence.
+        reversed_ground_truth: add the row :data:`REVERSED_GT` (every item's ground truth
+            played backwards; embedding columns only).
     """
 
     split: str = "test"
@@ -179,6 +206,7 @@ class BenchmarkConfig:
     mano_dir: str | None = None
     physics: tuple[str, ...] = ()
     physics_trials: int = 10
+    reversed_ground_truth: bool = False
 
 
 #: The simulator's physics columns (:func:`hoisynth.sim.evaluate.physics_columns`): (sequences,
@@ -233,9 +261,9 @@ def _evaluator_summary(
     reference: tuple[np.ndarray, np.ndarray] | None,
     cfg: BenchmarkConfig,
     hand_model,  # noqa: ANN001
-) -> tuple[dict[str, Summary], np.ndarray]:
-    """The evaluator's columns of one row (bootstrap intervals where there are) and the
-    per-sequence hits of the direction-aware AR."""
+) -> tuple[dict[str, Summary], np.ndarray, np.ndarray]:
+    """The evaluator's columns of one row (bootstrap intervals where there are), the
+    per-sequence hits of the direction-aware AR and the row's embeddings (FID-MT features)."""
     from hoisynth.eval.motion_text import set_metrics
 
     feats = evaluator.embed(seqs, hand_model)
@@ -251,7 +279,39 @@ def _evaluator_summary(
         )
     hits = ((feats.action_logits.argmax(1) == labels) & (feats.forward_prob > 0.5)).astype(float)
     hits[~known] = np.nan  # an action the evaluator has no class for (GRAB's pick_all): no AR
-    return row, hits
+    return row, hits, np.asarray(feats.embedding)
+
+
+def matched_reference(
+    reference: tuple[np.ndarray, np.ndarray], actions: list[str], seed: int
+) -> np.ndarray | None:
+    """The class-matched reference embeddings FID-MT uses for items of these ``actions``
+    (:func:`hoisynth.eval.motion_text.set_metrics`: the same subset for the same seed), or
+    None where an action has no reference motion."""
+    from hoisynth.eval.feature_metrics import class_matched_indices
+
+    ref_emb, ref_actions = reference
+    try:
+        return ref_emb[class_matched_indices(ref_actions, np.asarray(actions), seed)]
+    except EvaluationError:
+        return None
+
+
+def paired_fid_difference(
+    emb: np.ndarray, gt_emb: np.ndarray, ref: np.ndarray | None, num: int, seed: int
+) -> Summary:
+    """``FID(emb, ref) - FID(gt_emb, ref)`` with the paired bootstrap 95% interval (row i of
+    both is the same item); NaN where the covariances are degenerate (a handful of motions)."""
+    from hoisynth.eval.feature_metrics import fid_difference_interval
+
+    nan = float("nan")
+    if ref is None or len(emb) != len(gt_emb) or len(emb) < 2:
+        return Summary(nan, nan, nan, nan, 1)
+    try:
+        d = fid_difference_interval(emb, gt_emb, ref, num, seed)
+    except EvaluationError:
+        return Summary(nan, nan, nan, nan, 1)
+    return Summary(d.value, d.low, d.high, nan, len(emb))
 
 
 def run_benchmark(
@@ -346,10 +406,30 @@ def run_benchmark(
         sim_rows, _ = physics_columns(gt, cfg.physics, cfg.physics_trials, cfg.seed, progress)
         rows["ground truth"].update(sim_rows)
     per_action_dir: dict[str, dict[str, float]] = {}
+    gt_emb = ev_ref = None
     if evaluator is not None:
-        ev_row, hits = _evaluator_summary(evaluator, gt, actions, prompts, ev_reference, cfg, hand)
+        ev_row, hits, gt_emb = _evaluator_summary(
+            evaluator, gt, actions, prompts, ev_reference, cfg, hand
+        )
         rows["ground truth"].update(ev_row)
         per_action_dir["ground truth"] = _per_action_hits(hits, actions)
+        ev_ref = matched_reference(ev_reference, actions, cfg.seed)
+    if cfg.reversed_ground_truth:
+        from hoisynth.eval.motion_text import reverse_sequence
+
+        rev = [reverse_sequence(s) for s in gt]
+        feats, pred, labels = _feature_summary(recognizer, rev, actions, ref_emb, cfg, hand)
+        rows[REVERSED_GT] = {k: summarize([v]) for k, v in feats.items()}
+        per_action[REVERSED_GT] = _per_action(pred, labels, recognizer.classes)
+        if evaluator is not None:
+            ev_row, hits, emb = _evaluator_summary(
+                evaluator, rev, actions, prompts, ev_reference, cfg, hand
+            )
+            rows[REVERSED_GT].update(ev_row)
+            rows[REVERSED_GT]["dfid_mt"] = paired_fid_difference(
+                emb, gt_emb, ev_ref, cfg.bootstrap, cfg.seed
+            )
+            per_action_dir[REVERSED_GT] = _per_action_hits(hits, actions)
 
     for model in models:
         pipe = pipes[model.name]
@@ -409,9 +489,13 @@ def run_benchmark(
             if evaluator is not None:
                 item_texts = [prompts[i] for i in range(len(items))
                               for _ in range(cfg.samples_per_item)]  # fmt: skip
-                ev_row, hits = _evaluator_summary(
+                ev_row, hits, emb = _evaluator_summary(
                     evaluator, seqs, seq_actions, item_texts, ev_reference, cfg, hand
                 )
+                if cfg.samples_per_item == 1:  # paired with ground truth item by item
+                    ev_row["dfid_mt"] = paired_fid_difference(
+                        emb, gt_emb, ev_ref, cfg.bootstrap, cfg.seed
+                    )
                 rep_ev.append(ev_row)
                 if rep == 0:
                     per_action_dir[model.name] = _per_action_hits(hits, seq_actions)
@@ -451,6 +535,7 @@ def run_benchmark(
         "workers": cfg.workers,
         "hand_model": hand_name,
         "physics": {"robots": list(cfg.physics), "trials": cfg.physics_trials},
+        "reversed_ground_truth": cfg.reversed_ground_truth,
         "seconds_total": round(time.perf_counter() - t_start, 1),
         "seconds_eval_per_gt_sequence": round(gt_eval_seconds / max(len(gt), 1), 3),
     }
@@ -554,7 +639,7 @@ def save_benchmark(report: EvalReport, out: str | Path, command: str | None = No
     base = paths[0].with_suffix("")
     protocols = report.metadata.get("protocols") or ["hoisynth"]
     keys = [k for k in table_metrics(protocols) if any(k in r for r in report.rows.values())]
-    text = report.to_markdown(keys)
+    text = benchmark_markdown(report)
     if command:
         text += f"\nCommand: `{command}`\n"
     meta = report.metadata
@@ -611,6 +696,70 @@ def save_benchmark(report: EvalReport, out: str | Path, command: str | None = No
     dist_png = base.with_name(base.name + "_distributions.png")
     _distributions(report, dist_png)
     return [*paths, bars, ar_png, dist_png]
+
+
+def benchmark_markdown(report: EvalReport) -> str:
+    """The report's three tables: embedding metrics (:data:`FEATURE_TABLE`), physical
+    metrics of its protocols side by side (:func:`physical_table`), motion and control
+    (:data:`MOTION_TABLE`); columns no row has are left out, as are rows with no cell in a table
+    (the time-reversed ground truth has no physical or motion cells)."""
+    protocols = report.metadata.get("protocols") or ["hoisynth"]
+    parts = []
+    for title, table in (
+        ("Text and realism (embeddings)", FEATURE_TABLE),
+        (f"Physical ({', '.join(protocols)} protocol{'s' if len(protocols) > 1 else ''})",
+         physical_table(protocols)),
+        ("Motion and control", MOTION_TABLE),
+    ):  # fmt: skip
+        keys = [k for k in table if any(k in r for r in report.rows.values())]
+        if not keys:
+            continue
+        rows = {n: r for n, r in report.rows.items() if any(k in r for k in keys)}
+        sub = EvalReport(rows=rows, per_sequence={}, metadata={})
+        parts.append(f"**{title}**\n\n" + sub.to_markdown(keys))
+    return "\n".join(parts)
+
+
+#: The markers between which ``--markdown`` writes the benchmark into a document.
+MARKDOWN_BEGIN = "<!-- hoisynth benchmark: begin (generated, do not edit by hand) -->"
+MARKDOWN_END = "<!-- hoisynth benchmark: end -->"
+
+
+def check_markdown_target(path: str | Path) -> None:
+    """Raise :class:`EvaluationError` unless ``path`` can take the benchmark: a missing file
+    (written whole) or one with exactly one pair of :data:`MARKDOWN_BEGIN` / ``END`` markers."""
+    path = Path(path)
+    if path.suffix != ".md":
+        raise EvaluationError(f"--markdown {path} is not a .md file; name a Markdown document")
+    if not path.exists():
+        if not path.parent.is_dir():
+            raise EvaluationError(f"--markdown {path}: folder {path.parent} does not exist")
+        return
+    text = path.read_text(encoding="utf-8")
+    begin, end = text.count(MARKDOWN_BEGIN), text.count(MARKDOWN_END)
+    if begin != 1 or end != 1 or text.index(MARKDOWN_BEGIN) > text.index(MARKDOWN_END):
+        raise EvaluationError(
+            f"{path} needs one '{MARKDOWN_BEGIN}' line and one '{MARKDOWN_END}' line after it "
+            "where the benchmark goes; add them or name a new file"
+        )
+
+
+def splice_markdown(path: str | Path, block: str) -> Path:
+    """Write ``block`` between the markers of the document ``path`` (atomically; the rest of
+    the document is kept byte for byte), or a new document of the block between markers."""
+    from hoisynth._io import atomic_write_text
+
+    path = Path(path)
+    check_markdown_target(path)
+    inner = f"{MARKDOWN_BEGIN}\n\n{block.strip()}\n\n{MARKDOWN_END}"
+    if not path.exists():
+        atomic_write_text(path, inner + "\n")
+        return path
+    text = path.read_text(encoding="utf-8")
+    head, rest = text.split(MARKDOWN_BEGIN, 1)
+    _, tail = rest.split(MARKDOWN_END, 1)
+    atomic_write_text(path, head + inner + tail)
+    return path
 
 
 def _distributions(report: EvalReport, out_png: Path) -> None:

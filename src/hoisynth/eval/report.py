@@ -51,6 +51,7 @@ from hoisynth.eval.physical import PhysicalConfig, SequencePhysicalMetrics, phys
 from hoisynth.eval.protocols import PROTOCOLS, protocol_metrics
 
 __all__ = [
+    "BOOTSTRAP_KEYS",
     "METRICS",
     "EvalConfig",
     "EvalReport",
@@ -118,6 +119,9 @@ METRICS: dict[str, MetricInfo] = {
     "kid_mt": MetricInfo(
         "KID-MT", "kernel", "lower", "motion-text evaluator vs class-matched GT, bootstrap 95%"
     ),
+    "dfid_mt": MetricInfo(
+        "ΔFID-MT vs GT", "feat^2", "lower", "FID-MT(row) - FID-MT(ground truth), paired bootstrap"
+    ),
     "r_top1": MetricInfo("R@1", "ratio", "higher", "R-precision, batches of 32 (Guo et al.)"),
     "r_top2": MetricInfo("R@2", "ratio", "higher", "R-precision, batches of 32 (Guo et al.)"),
     "r_top3": MetricInfo("R@3", "ratio", "higher", "R-precision, batches of 32 (Guo et al.)"),
@@ -134,6 +138,9 @@ for _protocol in PROTOCOLS.values():
 # The functional checks (hoisynth.eval.functional): "unsupported_ok", "hand_hand_penetration_mm", ...
 for _key, (_label, _unit, _better) in FUNCTIONAL_INFO.items():
     METRICS.setdefault(_key, MetricInfo(_label, _unit, _better, "hoisynth.eval.functional"))
+
+#: Metrics whose interval is a percentile bootstrap interval (asymmetric: printed as [low, high]).
+BOOTSTRAP_KEYS: tuple[str, ...] = ("fid_mt", "kid_mt", "dfid_mt")
 
 #: The metrics computed on action-recognizer embeddings (:mod:`hoisynth.eval.feature_metrics`).
 FEATURE_METRIC_KEYS: tuple[str, ...] = ("ar", "fid", "kid", "div", "mm")
@@ -313,21 +320,32 @@ class EvalReport:
         known = [k for k in METRICS if k in present]
         return known + sorted(present - set(known))
 
-    def to_markdown(self, metrics: Sequence[str] | None = None, digits: int = 3) -> str:
-        """A table: one row per method, cells ``mean ± half-width`` of the 95% interval."""
+    def to_markdown(
+        self,
+        metrics: Sequence[str] | None = None,
+        digits: int = 3,
+        brackets: Sequence[str] | None = None,
+    ) -> str:
+        """A table: one row per method, cells ``mean ± half-width`` of the 95% interval, or
+        ``mean [low, high]`` for the keys in ``brackets`` (default :data:`BOOTSTRAP_KEYS`:
+        percentile bootstrap intervals, which are asymmetric)."""
         keys = list(metrics) if metrics is not None else self.metric_keys()
+        bracketed = set(BOOTSTRAP_KEYS if brackets is None else brackets)
         arrow = {"lower": "↓", "higher": "↑", "closer": "→"}
 
         def head(k: str) -> str:
             info = METRICS.get(k)
             return f"{info.label} [{info.unit}] {arrow[info.better]}" if info else k
 
-        def cell(s: Summary | None) -> str:
+        def cell(s: Summary | None, key: str) -> str:
             if s is None or s.n == 0:
                 return "-"
             text = f"{s.mean:.{digits}g}"
             if s.n > 1 and math.isfinite(s.half_width):
-                text += f" ± {s.half_width:.{max(1, digits - 1)}g}"
+                if key in bracketed:
+                    text += f" [{s.low:.{digits}g}, {s.high:.{digits}g}]"
+                else:
+                    text += f" ± {s.half_width:.{max(1, digits - 1)}g}"
             return text
 
         lines = [
@@ -335,7 +353,7 @@ class EvalReport:
             "|---" * (len(keys) + 1) + "|",
         ]
         for name, row in self.rows.items():
-            lines.append(f"| {name} | " + " | ".join(cell(row.get(k)) for k in keys) + " |")
+            lines.append(f"| {name} | " + " | ".join(cell(row.get(k), k) for k in keys) + " |")
         return "\n".join(lines) + "\n"
 
     def to_csv(self) -> str:
