@@ -75,8 +75,8 @@ TABLE_METRICS: tuple[str, ...] = (
 #: The Markdown report's tables: the embedding (text and realism) columns, the physical columns
 #: of the chosen protocols side by side (:func:`physical_table`), and the motion columns.
 FEATURE_TABLE: tuple[str, ...] = (
-    "ar", "ar_dir", "forward", "fid", "fid_mt", "dfid_mt", "kid_mt", "r_top1", "r_top2",
-    "r_top3", "match", "eff_dim", "div", "mm",
+    "ar", "ar_dir", "forward", "fid", "fid_mt", "fid_mt_unmatched", "dfid_mt", "kid_mt",
+    "r_top1", "r_top2", "r_top3", "match", "eff_dim", "div", "mm",
 )  # fmt: skip
 MOTION_TABLE: tuple[str, ...] = ("od", "sd", "jerk_pos", "t_vel", "ge", "hand_total", "seconds")
 
