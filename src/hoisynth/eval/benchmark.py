@@ -653,17 +653,20 @@ def save_benchmark(report: EvalReport, out: str | Path, command: str | None = No
     )
     if meta.get("evaluator"):
         text += (
-            f"AR dir, FID-MT, KID-MT, R@k, MM-Dist and eff. dim from the motion-text evaluator "
-            f"({meta['evaluator']}); FID-MT / KID-MT against the reference resampled to the "
-            f"items' action mix, ± half the percentile bootstrap 95% interval "
-            f"({meta['bootstrap']} resamples of items and reference).\n"
+            f"AR dir, forward, FID-MT, KID-MT, R@k, MM-Dist and eff. dim from the motion-text "
+            f"evaluator ({meta['evaluator']}); FID-MT / KID-MT against the reference resampled "
+            f"to the items' action mix (FID-MT all: against the whole reference), with the "
+            f"percentile bootstrap 95% interval [low, high] ({meta['bootstrap']} resamples of "
+            f"items and reference); ΔFID-MT vs GT: the row's FID-MT minus ground truth's on the "
+            f"same items and reference, paired bootstrap 95% interval (a difference is "
+            f"significant when its interval excludes 0).\n"
         )
     from hoisynth.eval.functional import FUNCTIONAL_TABLE
 
     functional = [k for k in FUNCTIONAL_TABLE if any(k in r for r in report.rows.values())]
     if functional:
         text += "\nFunctional checks (`hoisynth/eval/functional.py`):\n\n"
-        text += report.to_markdown(functional)
+        text += _table(report, functional)
     robots = (meta.get("physics") or {}).get("robots") or []
     if robots:
         register_metrics(robots)
@@ -673,7 +676,7 @@ def save_benchmark(report: EvalReport, out: str | Path, command: str | None = No
             "sequence; SR strict, SR lift = FlowHOI Eq. S11, HT over successes, HT share of "
             "the holding window; docs/physics.md):\n\n"
         )
-        text += report.to_markdown(physics)
+        text += _table(report, physics)
     atomic_write_text(paths[0], text)
     table = {
         name: {
@@ -712,12 +715,15 @@ def benchmark_markdown(report: EvalReport) -> str:
         ("Motion and control", MOTION_TABLE),
     ):  # fmt: skip
         keys = [k for k in table if any(k in r for r in report.rows.values())]
-        if not keys:
-            continue
-        rows = {n: r for n, r in report.rows.items() if any(k in r for k in keys)}
-        sub = EvalReport(rows=rows, per_sequence={}, metadata={})
-        parts.append(f"**{title}**\n\n" + sub.to_markdown(keys))
+        if keys:
+            parts.append(f"**{title}**\n\n" + _table(report, keys))
     return "\n".join(parts)
+
+
+def _table(report: EvalReport, keys: list[str]) -> str:
+    """``report.to_markdown(keys)`` without the rows that have none of the ``keys``."""
+    rows = {n: r for n, r in report.rows.items() if any(k in r for k in keys)}
+    return EvalReport(rows=rows, per_sequence={}, metadata={}).to_markdown(keys)
 
 
 #: The markers between which ``--markdown`` writes the benchmark into a document.
