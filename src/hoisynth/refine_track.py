@@ -191,7 +191,9 @@ def _pose_hand(
     return out.vertices.detach().double().numpy()
 
 
-def _near_distances(mesh: ObjectMesh, sdf, points: np.ndarray, threshold: float) -> np.ndarray:  # noqa: ANN001
+def _near_distances(
+    mesh: ObjectMesh, sdf: SDFGrid, points: np.ndarray, threshold: float
+) -> np.ndarray:
     """(N,) signed distances of (N, 3) object-frame points, exact (the mesh's own) where they
     may be within ``threshold`` of the surface, else the grid's (certainly farther): the
     trilinear grid of the 1-Lipschitz signed distance errs by at most sqrt(3) x its spacing, as

@@ -479,7 +479,9 @@ class BootstrapInterval:
     high: float
 
 
-def _kid_bootstrap(kxx: np.ndarray, kyy: np.ndarray, kxy: np.ndarray, ia, ib) -> float:  # noqa: ANN001
+def _kid_bootstrap(
+    kxx: np.ndarray, kyy: np.ndarray, kxy: np.ndarray, ia: np.ndarray, ib: np.ndarray
+) -> float:
     """Unbiased MMD^2 of resamples ``ia`` / ``ib`` with pairs of equal originals left out."""
     sx = kxx[np.ix_(ia, ia)]
     sy = kyy[np.ix_(ib, ib)]

@@ -15,8 +15,14 @@ import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hoisynth.errors import HoisynthError
+
+if TYPE_CHECKING:
+    from hoisynth.data.texts import TextLabels
+    from hoisynth.eval.recognition import ActionRecognizer
+    from hoisynth.pipeline import GenerationConfig, HOIPipeline
 
 PARAPHRASE_FILE = (
     Path(__file__).resolve().parent.parent / "assets" / "prompts" / "paraphrases_v1.tsv"
@@ -90,7 +96,7 @@ def template_overlap(prompts: Iterable[ParaphrasePrompt], seeds: int = 20) -> li
     return [bool(_four_grams(p.text) & grams) for p in prompts]
 
 
-def _all_text_labels():  # noqa: ANN202 - list[TextLabels]
+def _all_text_labels() -> list[TextLabels]:
     """One TextLabels per action class and hand for every test object's display name."""
     from hoisynth.data.texts import ActionStep, TextLabels
 
@@ -162,16 +168,17 @@ class ParaphraseResult:
 
 
 def evaluate_paraphrases(
-    pipe,  # noqa: ANN001 - HOIPipeline
+    pipe: HOIPipeline,
     prompts: list[ParaphrasePrompt],
-    recognizer=None,  # noqa: ANN001 - ActionRecognizer (default: the shipped one)
+    recognizer: ActionRecognizer | None = None,
     seed: int = 0,
     progress: bool = True,
-    config=None,  # noqa: ANN001 - GenerationConfig (default: the pipeline's defaults)
+    config: GenerationConfig | None = None,
     functional: bool = True,
 ) -> ParaphraseResult:
     """Generate one motion per prompt (on its object) and read back its action and hands, and
-    (``functional``) the functional checks of each motion with the prompt's text."""
+    (``functional``) the functional checks of each motion with the prompt's text.
+    ``recognizer`` defaults to the shipped one, ``config`` to the pipeline's defaults."""
     import numpy as np
     from tqdm import tqdm
 

@@ -73,6 +73,7 @@ import math
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from types import ModuleType
 from typing import Literal
 
 import numpy as np
@@ -91,7 +92,7 @@ from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.geometry.sdf_grid import grid_layout, grid_points
 
 
-def _libigl():  # noqa: ANN202 - the igl module or None
+def _libigl() -> ModuleType | None:
     """libigl, imported on first use (a declared dependency; ObjectMesh falls back to trimesh
     without it). Not at import time: generating from a built-in object needs no mesh library."""
     try:

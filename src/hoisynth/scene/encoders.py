@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -211,7 +212,7 @@ class FusedSceneEncoder(SceneEncoder):
         return SceneEncoding(tokens, mask, self.out_global(v[:, 0]))
 
 
-def build_scene_encoder(kind: str | SceneEncoderConfig = "fused", **overrides) -> SceneEncoder:  # noqa: ANN003
+def build_scene_encoder(kind: str | SceneEncoderConfig = "fused", **overrides: Any) -> SceneEncoder:
     """A scene encoder by name (``none``, ``pointnet``, ``fused``) or config."""
     config = (
         kind if isinstance(kind, SceneEncoderConfig) else SceneEncoderConfig(kind=kind, **overrides)

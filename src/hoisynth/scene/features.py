@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -35,6 +36,9 @@ from hoisynth.scene.points import (
     read_point_file,
     sample_scene_points,
 )
+
+if TYPE_CHECKING:
+    from hoisynth.text.encoders import TextEncoder
 
 #: (lo, hi) corners of the voxel grid, metres (x: +-0.6, y: -0.4..0.8, z: -0.05..0.75).
 WORKSPACE = ((-0.6, -0.4, -0.05), (0.6, 0.8, 0.75))
@@ -93,7 +97,7 @@ class SceneBatch:
         """The batch stacked k times (samples x scenes, CFG's doubled batch)."""
         return SceneBatch(*(v.repeat(k, *([1] * (v.dim() - 1))) for v in self._fields()))
 
-    def index(self, rows) -> SceneBatch:  # noqa: ANN001
+    def index(self, rows: torch.Tensor | np.ndarray | list[int]) -> SceneBatch:
         rows = torch.as_tensor(rows, dtype=torch.long)
         return SceneBatch(*(v[rows] for v in self._fields()))
 
@@ -103,7 +107,7 @@ def gather_labels(table: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
     return torch.gather(table, 1, label[..., None].expand(-1, -1, table.shape[-1]))
 
 
-def label_embeddings(names: list[str], text_encoder=None) -> np.ndarray:  # noqa: ANN001
+def label_embeddings(names: list[str], text_encoder: TextEncoder | None = None) -> np.ndarray:
     """(L, Du) pooled text embeddings of label texts (cached per encoder and text)."""
     if text_encoder is None:
         text_encoder = _default_encoder()
@@ -117,10 +121,11 @@ def label_embeddings(names: list[str], text_encoder=None) -> np.ndarray:  # noqa
     return np.stack([_LABEL_CACHE[(key_name, n)] for n in names])
 
 
-_ENCODER: list = []
+_ENCODER: list[TextEncoder] = []
 
 
-def _default_encoder():  # noqa: ANN202 - the shipped MiniLM, built once
+def _default_encoder() -> TextEncoder:
+    """The shipped MiniLM, built once."""
     if not _ENCODER:
         from hoisynth.text import get_text_encoder
 
@@ -128,8 +133,11 @@ def _default_encoder():  # noqa: ANN202 - the shipped MiniLM, built once
     return _ENCODER[0]
 
 
-def voxelize(xyz: np.ndarray, shape: tuple[int, int, int] = VOXEL_SHAPE,
-             workspace=WORKSPACE) -> np.ndarray:  # noqa: ANN001  # fmt: skip
+def voxelize(
+    xyz: np.ndarray,
+    shape: tuple[int, int, int] = VOXEL_SHAPE,
+    workspace: tuple[tuple[float, float, float], tuple[float, float, float]] = WORKSPACE,
+) -> np.ndarray:
     """(X, Y, Z) bool occupancy: cells of the workspace grid that hold at least one point."""
     lo, hi = np.asarray(workspace[0], float), np.asarray(workspace[1], float)
     cell = (hi - lo) / np.asarray(shape)
@@ -141,7 +149,9 @@ def voxelize(xyz: np.ndarray, shape: tuple[int, int, int] = VOXEL_SHAPE,
     return grid
 
 
-def to_scene_points(source, n_surface: int = 20000, seed: int = 0) -> ScenePoints:  # noqa: ANN001
+def to_scene_points(
+    source: Scene | ScenePoints | str | Path, n_surface: int = 20000, seed: int = 0
+) -> ScenePoints:
     """ScenePoints from a Scene, ScenePoints or a file path."""
     if isinstance(source, ScenePoints):
         return source
@@ -154,8 +164,13 @@ def to_scene_points(source, n_surface: int = 20000, seed: int = 0) -> ScenePoint
     )
 
 
-def prepare_scene_input(source, num_points: int = 1024, text_encoder=None,  # noqa: ANN001
-                        n_surface: int = 20000, seed: int = 0) -> SceneInput:  # fmt: skip
+def prepare_scene_input(
+    source: Scene | ScenePoints | str | Path,
+    num_points: int = 1024,
+    text_encoder: TextEncoder | None = None,
+    n_surface: int = 20000,
+    seed: int = 0,
+) -> SceneInput:
     """Points (FPS), geometric and semantic features and voxels of one scene."""
     dense = to_scene_points(source, n_surface, seed)
     voxels = voxelize(dense.xyz)
@@ -220,8 +235,12 @@ def collate_scene_inputs(inputs: list[SceneInput]) -> SceneBatch:
     return SceneBatch(xyz, geom, label, emb, mask, vox)
 
 
-def cached_scene_input(scene: Scene, cache_dir: str | Path, num_points: int = 1024,
-                       text_encoder=None) -> SceneInput:  # noqa: ANN001  # fmt: skip
+def cached_scene_input(
+    scene: Scene,
+    cache_dir: str | Path,
+    num_points: int = 1024,
+    text_encoder: TextEncoder | None = None,
+) -> SceneInput:
     """The scene's input from ``cache_dir`` (built and saved on first use): the data-time cache
     of a dataset (e.g. ``DIR/scene_inputs``). Files are keyed by the scene's content, the point
     count and the text encoder, so equal scenes share one file and nothing goes stale."""

@@ -22,10 +22,16 @@ collision, goal success rate, means).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hoisynth.scene.format import GoalRegion, Scene
+
+if TYPE_CHECKING:
+    from hoisynth.data.sequence import HOISequence
+    from hoisynth.hands.base import HandModel
 
 COLLISION_DEPTH = 0.002
 
@@ -72,9 +78,16 @@ def goal_reaching(final_position: np.ndarray, goal: GoalRegion,
     return GoalResult(bool(goal.contains(p, tol=1e-6)), float(goal.distance(p)), fde)
 
 
-def sequence_scene_metrics(seq, scene: Scene, hand_model=None, goal: str | GoalRegion | None = None,  # noqa: ANN001
-                           reference=None, threshold: float = COLLISION_DEPTH,  # noqa: ANN001
-                           frame_stride: int = 1, obstacles: bool = False) -> dict[str, float | bool | None]:  # fmt: skip
+def sequence_scene_metrics(
+    seq: HOISequence,
+    scene: Scene,
+    hand_model: HandModel | None = None,
+    goal: str | GoalRegion | None = None,
+    reference: HOISequence | np.ndarray | None = None,
+    threshold: float = COLLISION_DEPTH,
+    frame_stride: int = 1,
+    obstacles: bool = False,
+) -> dict[str, float | bool | None]:
     """Hand-scene and object-scene penetration (+ goal reaching when ``goal`` is given) of a
     sequence. ``hand_model`` defaults to the one the sequence names (OpenHand for synthetic
     data); ``reference`` is a sequence or (3,) end position for the FDE. ``obstacles`` adds
@@ -133,8 +146,9 @@ def summarize(rows: list[dict]) -> dict[str, float]:
     return out
 
 
-def dataset_scene_report(folder, max_items: int | None = None, frame_stride: int = 1,  # noqa: ANN001
-                         progress: bool = True) -> dict[str, float]:  # fmt: skip
+def dataset_scene_report(
+    folder: str | Path, max_items: int | None = None, frame_stride: int = 1, progress: bool = True
+) -> dict[str, float]:
     """Scene metrics of a dataset folder's sequences, recomputed from the files: each sequence's
     scene from ``metadata["scene"]`` (the bare table when it has none), its goal from
     ``labels["scene_goal"]``. Adds the same penetration with the table left out

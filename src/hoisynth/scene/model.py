@@ -13,6 +13,7 @@ the scene streams, exactly like the text.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
 import torch
@@ -63,7 +64,9 @@ class SceneDiT(nn.Module):
             context = ContextTokens(enc.tokens, enc.mask, enc.vector)
         return self.dit(x, t, cond, context)
 
-    def bind(self, scene: SceneBatch | SceneEncoding | None):  # noqa: ANN201
+    def bind(
+        self, scene: SceneBatch | SceneEncoding | None
+    ) -> Callable[[torch.Tensor, torch.Tensor, Condition | None], torch.Tensor]:
         """A ``net(x, t, cond)`` callable with the scene encoded once (for samplers)."""
         enc = self.encode(scene)
 

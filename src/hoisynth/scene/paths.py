@@ -29,7 +29,9 @@ def points_clearance(points: np.ndarray, scene: Scene, exclude: tuple[str, ...] 
     return scene.sdf(p, exclude=exclude).min(axis=1)
 
 
-def pose_vertices(local: np.ndarray, positions: np.ndarray, rotations=None) -> np.ndarray:  # noqa: ANN001
+def pose_vertices(
+    local: np.ndarray, positions: np.ndarray, rotations: Rotation | np.ndarray | None = None
+) -> np.ndarray:
     """World vertices (T, V, 3) of object-frame vertices (V, 3) at positions (T, 3) and
     rotations (a scipy Rotation of length T, (T, 3, 3) matrices, or None = upright)."""
     pos = np.asarray(positions, np.float64).reshape(-1, 3)
@@ -42,8 +44,13 @@ def pose_vertices(local: np.ndarray, positions: np.ndarray, rotations=None) -> n
     return np.einsum("tij,vj->tvi", mats.reshape(-1, 3, 3), v) + pos[:, None]
 
 
-def object_clearance(local: np.ndarray, positions: np.ndarray, scene: Scene, rotations=None,  # noqa: ANN001
-                     exclude: tuple[str, ...] = ()) -> np.ndarray:  # fmt: skip
+def object_clearance(
+    local: np.ndarray,
+    positions: np.ndarray,
+    scene: Scene,
+    rotations: Rotation | np.ndarray | None = None,
+    exclude: tuple[str, ...] = (),
+) -> np.ndarray:
     """(T,) min signed distance of the posed object to the scene."""
     return points_clearance(pose_vertices(local, positions, rotations), scene, exclude)
 

@@ -20,12 +20,18 @@ import torch
 from hoisynth.models.conditioning import Condition
 from hoisynth.models.dit import DiTConfig
 from hoisynth.scene.encoders import build_scene_encoder
-from hoisynth.scene.features import collate_scene_inputs, prepare_scene_input
+from hoisynth.scene.features import (
+    SceneBatch,
+    SceneInput,
+    collate_scene_inputs,
+    prepare_scene_input,
+)
+from hoisynth.scene.format import GoalRegion
 from hoisynth.scene.model import SceneDiT
 from hoisynth.scene.sampler import sample_scene
 
 
-def _items(n: int, seed: int, num_points: int):  # noqa: ANN202
+def _items(n: int, seed: int, num_points: int) -> list[tuple[SceneInput, GoalRegion]]:
     rng = np.random.default_rng(seed)
     items = []
     s = seed * 100_000
@@ -39,9 +45,16 @@ def _items(n: int, seed: int, num_points: int):  # noqa: ANN202
     return items
 
 
-def run_goal_probe(kinds=("none", "pointnet", "fused"), n_train: int = 256, n_test: int = 64,  # noqa: ANN001
-                   steps: int = 400, batch: int = 16, num_points: int = 512, seed: int = 0,
-                   progress: bool = True) -> list[dict]:  # fmt: skip
+def run_goal_probe(
+    kinds: tuple[str, ...] = ("none", "pointnet", "fused"),
+    n_train: int = 256,
+    n_test: int = 64,
+    steps: int = 400,
+    batch: int = 16,
+    num_points: int = 512,
+    seed: int = 0,
+    progress: bool = True,
+) -> list[dict]:
     """Train and evaluate one probe per encoder kind; rows with fde_m, success, seconds."""
     from tqdm import tqdm
 
@@ -50,7 +63,9 @@ def run_goal_probe(kinds=("none", "pointnet", "fused"), n_train: int = 256, n_te
     enc_text = get_text_encoder("minilm")
     train, test = _items(n_train, seed + 1, num_points), _items(n_test, seed + 2, num_points)
 
-    def tensors(items):  # noqa: ANN001, ANN202
+    def tensors(
+        items: list[tuple[SceneInput, GoalRegion]],
+    ) -> tuple[SceneBatch, torch.Tensor, torch.Tensor, torch.Tensor]:
         emb = enc_text.encode([f"put it {g.phrase}" for _, g in items])
         keep = int(emb.mask.any(0).nonzero().max()) + 1
         target = torch.tensor(np.stack([g.center for _, g in items]), dtype=torch.float32)

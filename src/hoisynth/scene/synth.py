@@ -18,8 +18,9 @@ action ``move`` and captions that name the goal (:mod:`hoisynth.scene.texts`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -29,6 +30,18 @@ from hoisynth.scene.metrics import COLLISION_DEPTH, sequence_scene_metrics
 from hoisynth.scene.paths import choose_goal_point, plan_carry
 from hoisynth.scene.sampler import sample_scene, table_only
 from hoisynth.scene.texts import goal_texts
+
+if TYPE_CHECKING:
+    from hoisynth.data.objects import ProceduralObject
+    from hoisynth.data.sequence import HOISequence
+    from hoisynth.data.synth.choreography import Choreography
+    from hoisynth.data.synth.generate import (
+        HandKinematics,
+        ObjectGrasps,
+        SequenceSpec,
+        SynthConfig,
+    )
+    from hoisynth.hands.base import HandModel
 
 SCENE_SALT = 16  # the scene's random stream: default_rng([sequence seed, SCENE_SALT, try])
 #: Actions a scene may turn into a goal placement.
@@ -50,9 +63,16 @@ def goal_action() -> str:
     return "move" if "move" in ACTIONS else "lift_place"
 
 
-def plan_goal_choreography(active_hands: str, start: np.ndarray, yaw: float, local: np.ndarray,
-                           scene: Scene, goal: GoalRegion, rng: np.random.Generator,
-                           margin: float = 0.02):  # noqa: ANN201  # fmt: skip
+def plan_goal_choreography(
+    active_hands: str,
+    start: np.ndarray,
+    yaw: float,
+    local: np.ndarray,
+    scene: Scene,
+    goal: GoalRegion,
+    rng: np.random.Generator,
+    margin: float = 0.02,
+) -> Choreography | None:
     """A :class:`~hoisynth.data.synth.choreography.Choreography` that lifts the object from
     ``start``, carries it clear of the scene and sets it down in ``goal``; None when the object
     does not fit there or no carry height clears the scene. Its plan steps are those of a lift
@@ -90,13 +110,19 @@ def plan_goal_choreography(active_hands: str, start: np.ndarray, yaw: float, loc
     )  # fmt: skip
 
 
-def _display_name(obj) -> str:  # noqa: ANN001 - the generator's caption name of an object
+def _display_name(obj: ProceduralObject) -> str:
+    """The generator's caption name of an object."""
     family = obj.family.replace("_", " ")
     return f"{obj.size_name} {family}" if obj.size_name != "medium" else family
 
 
-def check_in_scene(seq, scene: Scene, hand_model, goal: GoalRegion | None,  # noqa: ANN001
-                   max_depth: float = COLLISION_DEPTH) -> tuple[bool, dict[str, Any]]:  # fmt: skip
+def check_in_scene(
+    seq: HOISequence,
+    scene: Scene,
+    hand_model: HandModel,
+    goal: GoalRegion | None,
+    max_depth: float = COLLISION_DEPTH,
+) -> tuple[bool, dict[str, Any]]:
     """(passes, metrics): no hand/object vertex deeper than ``max_depth`` in the scene on any
     frame, and the goal (if any) reached."""
     m = sequence_scene_metrics(seq, scene, hand_model, goal, threshold=max_depth)
@@ -107,8 +133,15 @@ def check_in_scene(seq, scene: Scene, hand_model, goal: GoalRegion | None,  # no
     return bool(ok), m
 
 
-def compose_in_scene(compose, spec, obj, grasps, kin, config,  # noqa: ANN001
-                     scene_config: SceneSynthConfig | None = None):  # noqa: ANN201  # fmt: skip
+def compose_in_scene(
+    compose: Callable[..., HOISequence],
+    spec: SequenceSpec,
+    obj: ProceduralObject,
+    grasps: ObjectGrasps,
+    kin: HandKinematics,
+    config: SynthConfig,
+    scene_config: SceneSynthConfig | None = None,
+) -> HOISequence:
     """One sequence in a sampled scene (see the module docstring). ``compose`` is the
     generator's ``compose_sequence(spec, obj, grasps, kin, config, planner=None)``."""
     cfg = scene_config or SceneSynthConfig()
@@ -123,9 +156,18 @@ def compose_in_scene(compose, spec, obj, grasps, kin, config,  # noqa: ANN001
         planner = None
         if goal is not None:
 
-            def planner(start, yaw, seq_rng, _scene=scene, _goal=goal):  # noqa: ANN001, ANN202
-                return planner_or_raise(plan_goal_choreography(
-                    spec.active_hands, start, yaw, local, _scene, _goal, seq_rng, cfg.margin))  # fmt: skip
+            def planner(
+                start: np.ndarray,
+                yaw: float,
+                seq_rng: np.random.Generator,
+                _scene: Scene = scene,
+                _goal: GoalRegion = goal,
+            ) -> Choreography:
+                return planner_or_raise(
+                    plan_goal_choreography(
+                        spec.active_hands, start, yaw, local, _scene, _goal, seq_rng, cfg.margin
+                    )
+                )
 
         # Later tries also redraw the sequence itself (grasp, timing, amplitudes).
         spec_try = spec if attempt == 0 else replace(spec, seed=int(rng.integers(2**31)))
@@ -155,13 +197,23 @@ class _NoPlan(Exception):
     """The goal planner found no placement (the caller resamples the scene)."""
 
 
-def planner_or_raise(plan):  # noqa: ANN001, ANN201 - used by the generator's hook
+def planner_or_raise(plan: Choreography | None) -> Choreography:
+    """The plan, or :class:`_NoPlan` when there is none (the generator's planner hook raises)."""
     if plan is None:
         raise _NoPlan()
     return plan
 
 
-def _finish(seq, scene, goal, metrics, attempt, obj, spec, rng):  # noqa: ANN001, ANN202
+def _finish(
+    seq: HOISequence,
+    scene: Scene,
+    goal: GoalRegion | None,
+    metrics: dict[str, Any],
+    attempt: int,
+    obj: ProceduralObject,
+    spec: SequenceSpec,
+    rng: np.random.Generator | None,
+) -> HOISequence:
     seq.metadata = {**seq.metadata, "scene": scene.to_dict()}
     check = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in metrics.items()}
     labels = {**seq.labels, "scene_check": {**check, "attempt": attempt}}
