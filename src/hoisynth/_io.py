@@ -1,8 +1,10 @@
-"""Atomic file writing: outputs and checkpoints appear whole or not at all."""
+"""File input and output: atomic writes (outputs and checkpoints appear whole or not at all),
+output-path checks before any work, and JSON files read with one-line errors."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from collections.abc import Iterator
@@ -78,3 +80,14 @@ def check_output_file(out: Path, flag: str = "--out") -> None:
     if out.is_dir():
         raise HoisynthError(f"{flag} {out} is a folder; give a file name, e.g. {out / 'out'}")
     check_output_folder(out.parent, flag)
+
+
+def read_json(path: str | os.PathLike[str], error: type[Exception], fix: str) -> Any:
+    """The JSON value in the file ``path``; a file that is not UTF-8 JSON raises ``error`` (one
+    of :mod:`hoisynth.errors`) in one line: ``"<path> is not valid JSON (<why>); <fix>"``."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        why = exc.msg if isinstance(exc, json.JSONDecodeError) else "not UTF-8 text"
+        raise error(f"{path} is not valid JSON ({why}); {fix}") from None

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hoisynth._io import atomic_write_text
+from hoisynth._io import atomic_write_text, read_json
 from hoisynth.errors import HoisynthError
 
 INDEX_FILE = "index.json"
@@ -161,12 +161,7 @@ class DatasetIndex:
                 f"{directory} has no {INDEX_FILE}; pass a dataset folder (make one with "
                 "`hoisynth data synth --out DIR` or `hoisynth data prepare-grab --out DIR`)"
             )
-        try:
-            raw = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise DatasetIndexError(
-                f"{path} is not valid JSON ({exc}); regenerate the dataset"
-            ) from None
+        raw = read_json(path, DatasetIndexError, "regenerate the dataset")
         if not isinstance(raw, dict):
             raise DatasetIndexError(f"{path} is not a dataset index; regenerate the dataset")
         if "sequences" not in raw:

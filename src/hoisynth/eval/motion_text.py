@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import json
 import math
 import time
 from collections.abc import Iterable, Sequence
@@ -59,9 +58,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from hoisynth._io import read_json
 from hoisynth.data.sequence import SIDES, HOISequence
 from hoisynth.errors import CheckpointError, EvaluationError, TrainingConfigError
 from hoisynth.eval._weights import save_with_sidecar, weight_paths
+from hoisynth.eval.recognition import pad_features
 from hoisynth.eval.records import split_records, subset_records
 from hoisynth.geometry import rotations
 
@@ -443,7 +444,7 @@ class MotionTextEvaluator(nn.Module):
         try:
             with torch.no_grad():
                 for s in range(0, len(raws), batch_size):
-                    x, lengths = _pad([build_features(r) for r in raws[s : s + batch_size]])
+                    x, lengths = pad_features([build_features(r) for r in raws[s : s + batch_size]])
                     emb = self.encode_motion(x, lengths)
                     parts[0].append(emb.numpy())
                     parts[1].append(self.motion_latent(emb).numpy())
@@ -493,14 +494,6 @@ class MotionTextEvaluator(nn.Module):
                 )
             out.append(lookup[a])
         return np.asarray(out, np.int64)
-
-
-def _pad(batch: Sequence[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
-    lengths = torch.tensor([len(f) for f in batch], dtype=torch.int64)
-    x = torch.zeros(len(batch), int(lengths.max()), batch[0].shape[1])
-    for i, f in enumerate(batch):
-        x[i, : len(f)] = torch.from_numpy(f)
-    return x, lengths
 
 
 def _encode_pooled(texts: list[str], text_encoder: Any = None, batch: int = 64) -> np.ndarray:
@@ -579,10 +572,7 @@ def load_evaluator(path: str | Path = "default") -> MotionTextEvaluator:
                 f"evaluator file {file} is missing; train one with `hoisynth evaluator train` "
                 "or pass the path of a saved evaluator"
             )
-    try:
-        meta = json.loads(sidecar.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise CheckpointError(f"{sidecar} is not valid JSON; re-save the evaluator") from None
+    meta = read_json(sidecar, CheckpointError, "re-save the evaluator")
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(
             f"{sidecar} is not a motion-text evaluator sidecar; pass the right path"
@@ -799,7 +789,7 @@ def train_evaluator(
                     batch = [train_items[i] for i in perm[k * bs : (k + 1) * bs]]
                     crops = [_crop(it.raw, config, gen) for it in batch]
                     revs = [c.window(0, c.num_frames, True) for c in crops]
-                    x, lengths = _pad([build_features(c) for c in crops + revs])
+                    x, lengths = pad_features([build_features(c) for c in crops + revs])
                     if config.noise_std > 0:
                         x = (
                             x

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import json
 import math
 import time
 from collections import Counter
@@ -44,6 +43,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
+from hoisynth._io import read_json
 from hoisynth.data.index import DatasetIndex, DatasetIndexError, IndexRecord
 from hoisynth.data.sequence import SIDES, HOISequence
 from hoisynth.errors import CheckpointError, EvaluationError, TrainingConfigError
@@ -67,6 +67,7 @@ __all__ = [
     "evaluate_recognizer",
     "feature_dim",
     "load_recognizer",
+    "pad_features",
     "prepare_sequence",
     "recognition_features",
     "recognizer_paths",
@@ -303,7 +304,9 @@ def prepare_sequence(
     return recognition_features(seq, hand_model, config.variant)
 
 
-def _pad(batch: Sequence[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
+def pad_features(batch: Sequence[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, T_max, D) zero-padded float features of (T_i, D) arrays and their (B,) lengths (the
+    input of the packed GRUs of the recognizer and the motion-text evaluator)."""
     lengths = torch.tensor([len(f) for f in batch], dtype=torch.int64)
     x = torch.zeros(len(batch), int(lengths.max()), batch[0].shape[1])
     for i, f in enumerate(batch):
@@ -320,7 +323,7 @@ def _run(
     embs, logits = [], []
     try:
         for start in range(0, len(feats), batch_size):
-            x, lengths = _pad(feats[start : start + batch_size])
+            x, lengths = pad_features(feats[start : start + batch_size])
             out = model(x, lengths)
             embs.append(out.embedding.numpy())
             logits.append(out.logits.numpy())
@@ -369,13 +372,7 @@ def load_recognizer(path: str | Path) -> ActionRecognizer:
                 f"recognizer file {file} is missing; train one with train_recognizer or pass "
                 "the path of a saved recognizer"
             )
-    try:
-        meta = json.loads(sidecar.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise CheckpointError(
-            f"{sidecar} is not valid JSON ({err.msg if hasattr(err, 'msg') else err}); "
-            "re-save the recognizer"
-        ) from None
+    meta = read_json(sidecar, CheckpointError, "re-save the recognizer")
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{sidecar} is not an action-recognizer sidecar; pass the right path")
     if meta.get("format_version") != FORMAT_VERSION:
@@ -495,7 +492,7 @@ def _augmented_batch(
         n = max(1, min(length, round(length * keep)))
         start = int(torch.randint(0, length - n + 1, (), generator=gen))
         crops.append(f[start : start + n])
-    return _pad(crops)
+    return pad_features(crops)
 
 
 def train_recognizer(

@@ -137,6 +137,33 @@ def _call(callback: StepCallback | None, state: StepState) -> StepUpdate:
     return StepUpdate() if callback is None else _normalize(callback(state), state)
 
 
+def _final(
+    callback: StepCallback | None,
+    process: str,
+    num_steps: int,
+    t: float,
+    x: torch.Tensor,
+    info: dict[str, Any],
+) -> torch.Tensor:
+    """The callback's ``"final"`` state at time ``t`` (the clean end of the path); the sample,
+    or what the callback replaces it with."""
+    final = StepState(
+        phase="final",
+        process=process,
+        step=num_steps,
+        num_steps=num_steps,
+        stage=0,
+        t=t,
+        t_next=t,
+        progress=1.0,
+        x=x,
+        x_clean=x,
+        info=info,
+    )
+    upd = _call(callback, final)
+    return x if upd.x is None else upd.x.detach()
+
+
 class _Evaluator:
     """Guided network call at a scalar time, optionally recording the autograd graph."""
 
@@ -340,21 +367,7 @@ def _sample_diffusion(
             x = mean + var**0.5 * randn(x.shape, x, generator)
         else:
             x = mean
-    final = StepState(
-        phase="final",
-        process="diffusion",
-        step=n,
-        num_steps=n,
-        stage=0,
-        t=0.0,
-        t_next=0.0,
-        progress=1.0,
-        x=x,
-        x_clean=x,
-        info={"sampler": sampler},
-    )
-    upd = _call(callback, final)
-    return x if upd.x is None else upd.x.detach()
+    return _final(callback, "diffusion", n, 0.0, x, {"sampler": sampler})
 
 
 class _FlowVelocity:
@@ -427,21 +440,7 @@ def _sample_flow(
         x = solver_step(solver, velocity, x, tau, tau_next, is_last=k == n - 1)
         for s in velocity.shifts:
             x = x + s
-    final = StepState(
-        phase="final",
-        process="flow",
-        step=n,
-        num_steps=n,
-        stage=0,
-        t=1.0,
-        t_next=1.0,
-        progress=1.0,
-        x=x,
-        x_clean=x,
-        info={"solver": solver},
-    )
-    upd = _call(callback, final)
-    return x if upd.x is None else upd.x.detach()
+    return _final(callback, "flow", n, 1.0, x, {"solver": solver})
 
 
 # ---------------------------------------------------------------------- ready-made callbacks

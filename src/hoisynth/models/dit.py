@@ -38,6 +38,7 @@ from hoisynth.models.embeddings import (
     NullableTokens,
     NullableVector,
     TimestepEmbedding,
+    check_attention_config,
     check_motion,
     frame_mask_of,
     sinusoidal_positions,
@@ -83,13 +84,9 @@ class DiTConfig:
     scene_dim: int = 0
 
     def __post_init__(self) -> None:
-        if self.dim % self.num_heads:
-            raise ModelConfigError(
-                f"DiT width {self.dim} is not divisible by num_heads={self.num_heads}; "
-                "choose a head count that divides the width"
-            )
-        if min(self.feature_dim, self.dim, self.ff_dim, self.num_layers) <= 0:
-            raise ModelConfigError("DiT feature_dim, dim, ff_dim and num_layers must be positive")
+        check_attention_config(
+            "DiT", self.feature_dim, self.dim, self.ff_dim, self.num_layers, self.num_heads
+        )
 
 
 @dataclass

@@ -279,3 +279,17 @@ def check_motion(x: torch.Tensor, feature_dim: int) -> None:
             f"motion has shape {tuple(x.shape)}, the network expects (B, T, {feature_dim}); "
             "build the backbone with the dataset's feature dimension"
         )
+
+
+def check_attention_config(
+    name: str, feature_dim: int, dim: int, ff_dim: int, num_layers: int, num_heads: int
+) -> None:
+    """Raise ModelConfigError unless an attention backbone's sizes fit: the width divisible by
+    the head count, and feature_dim, dim, ff_dim and num_layers positive."""
+    if dim % num_heads:
+        raise ModelConfigError(
+            f"{name} width {dim} is not divisible by num_heads={num_heads}; "
+            "choose a head count that divides the width"
+        )
+    if min(feature_dim, dim, ff_dim, num_layers) <= 0:
+        raise ModelConfigError(f"{name} feature_dim, dim, ff_dim and num_layers must be positive")

@@ -20,6 +20,7 @@ from hoisynth.models.conditioning import Condition
 from hoisynth.models.embeddings import (
     ConditionEncoder,
     TimestepEmbedding,
+    check_attention_config,
     check_motion,
     frame_mask_of,
     sinusoidal_positions,
@@ -58,13 +59,9 @@ class TransformerConfig:
     time_freq_dim: int = 256
 
     def __post_init__(self) -> None:
-        if self.dim % self.num_heads:
-            raise ModelConfigError(
-                f"transformer width {self.dim} is not divisible by num_heads={self.num_heads}; "
-                "choose a head count that divides the width"
-            )
-        if min(self.feature_dim, self.dim, self.ff_dim, self.num_layers) <= 0:
-            raise ModelConfigError("transformer feature_dim, dim, ff_dim, num_layers must be > 0")
+        check_attention_config(
+            "transformer", self.feature_dim, self.dim, self.ff_dim, self.num_layers, self.num_heads
+        )
 
 
 class TransformerDenoiser(nn.Module):

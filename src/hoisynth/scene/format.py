@@ -28,13 +28,16 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
 
-from hoisynth._io import atomic_save_npz, atomic_write_text
+from hoisynth._io import atomic_save_npz, atomic_write_text, read_json
 from hoisynth.errors import HoisynthError
+
+#: World points (..., 3) as a numpy array or a torch tensor; the result is of the same kind.
+Points = TypeVar("Points", np.ndarray, torch.Tensor)
 
 FORMAT = "hoisynth.scene"
 VERSION = 1
@@ -90,7 +93,7 @@ class SceneBox:
         """Height of the top face (z of the highest point)."""
         return float(self.center[2] + self.half_size[2])
 
-    def to_local(self, points):  # noqa: ANN001, ANN201 - numpy array or torch tensor
+    def to_local(self, points: Points) -> Points:
         """World points (..., 3) in the box frame (origin at the centre, axes along the sides)."""
         c, s = np.cos(self.yaw), np.sin(self.yaw)
         if torch.is_tensor(points):
@@ -103,7 +106,7 @@ class SceneBox:
             [c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]], -1
         )
 
-    def sdf(self, points):  # noqa: ANN001, ANN201
+    def sdf(self, points: Points) -> Points:
         """Exact signed distance (...,) of points (..., 3): |max(q, 0)| + min(max_i q_i, 0)
         with q = |p_local| - half_size (numpy in, numpy out; torch in, torch out)."""
         p = self.to_local(points)
@@ -216,7 +219,7 @@ class Scene:
                 )
 
     # ------------------------------------------------------------------ geometry
-    def sdf(self, points, exclude: tuple[str, ...] = ()):  # noqa: ANN001, ANN201
+    def sdf(self, points: Points, exclude: tuple[str, ...] = ()) -> Points:
         """Signed distance (...,) of points (..., 3) to the union of the parts (minus ``exclude``)."""
         parts = [p for p in self.parts if p.name not in exclude]
         if not parts:
@@ -398,13 +401,7 @@ def load_scene(path: str | Path) -> Scene:
             f"scene file {path} does not exist; give the path of a .json or .npz scene"
         )
     if path.suffix == ".json":
-        try:
-            data = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise SceneError(
-                f"{path} is not valid JSON ({exc.msg if hasattr(exc, 'msg') else exc}); fix or rewrite it"
-            ) from exc
-        return Scene.from_dict(data, str(path))
+        return Scene.from_dict(read_json(path, SceneError, "fix or rewrite it"), str(path))
     if path.suffix == ".npz":
         try:
             with np.load(path, allow_pickle=False) as arrays:

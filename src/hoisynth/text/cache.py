@@ -22,7 +22,7 @@ import torch
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
-from hoisynth._io import atomic_write_bytes, atomic_write_text
+from hoisynth._io import atomic_write_bytes, atomic_write_text, read_json
 from hoisynth.errors import MissingAssetError, ModelConfigError
 from hoisynth.text.encoders import TextEmbedding, TextEncoder, _check_texts
 
@@ -159,12 +159,7 @@ def load_text_cache(
             f"text embedding cache {path} (with {index_file.name}) not found; "
             "create it with encode_to_cache first"
         )
-    try:
-        index = json.loads(index_file.read_text())
-    except json.JSONDecodeError as exc:
-        raise ModelConfigError(
-            f"{index_file} is not valid JSON; delete it and rebuild the cache"
-        ) from exc
+    index = read_json(index_file, ModelConfigError, "delete it and rebuild the cache")
     if index.get("format") != CACHE_FORMAT or index.get("version") != CACHE_VERSION:
         raise ModelConfigError(
             f"{index_file} is not a hoisynth text cache (v{CACHE_VERSION}); rebuild it"

@@ -37,7 +37,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from hoisynth._io import atomic_write_text
+from hoisynth._io import atomic_write_text, read_json
 from hoisynth.errors import CheckpointError, HoisynthError
 
 if TYPE_CHECKING:
@@ -225,12 +225,7 @@ def _require(ckpt: Path, name: str) -> Path:
 
 def _read_json(ckpt: Path, name: str) -> dict[str, Any]:
     f = _require(ckpt, name)
-    try:
-        data = json.loads(f.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(
-            f"{f} is corrupt (not valid JSON: {exc}); use another checkpoint"
-        ) from exc
+    data = read_json(f, CheckpointError, "use another checkpoint")
     if not isinstance(data, dict):
         raise CheckpointError(f"{f} is corrupt (not a JSON object); use another checkpoint")
     version = data.get("format_version")

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hoisynth._io import atomic_write_text
+from hoisynth._io import atomic_write_text, read_json
 from hoisynth.errors import GenerativeConfigError, HoisynthError, TrainingConfigError
 
 if TYPE_CHECKING:  # imported where used: a config is read before torch is needed
@@ -268,11 +268,7 @@ class TrainConfig:
         p = Path(path)
         if not p.is_file():
             raise TrainingConfigError(f"config file {p} does not exist; pass an existing JSON file")
-        try:
-            data = json.loads(p.read_text())
-        except json.JSONDecodeError as exc:
-            raise TrainingConfigError(f"config file {p} is not valid JSON ({exc})") from exc
-        return cls.from_dict(data)
+        return cls.from_dict(read_json(p, TrainingConfigError, "fix the config file"))
 
     @classmethod
     def from_preset(cls, name: str, **overrides: Any) -> TrainConfig:

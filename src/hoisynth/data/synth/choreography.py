@@ -22,22 +22,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from hoisynth.data.actions import ACTION_CLASSES
 from hoisynth.data.synth.trajectory import PoseTrack
 
 #: Action classes of the synthetic dataset: the 8 the data issue asks for, plus moving the
 #: object to another spot and turning it over (sentences name them; the paraphrase set has them).
-ACTIONS: tuple[str, ...] = (
-    "lift_place",
-    "pick_place_repeat",
-    "pass",
-    "handover",
-    "inspect",
-    "drink",
-    "pour",
-    "shake",
-    "move",
-    "turn_over",
-)
+#: The classes captions are written for and read back (:mod:`hoisynth.data.actions`), in their
+#: order (the generator draws from this tuple).
+ACTIONS: tuple[str, ...] = ACTION_CLASSES
 
 IDENTITY = Rotation.identity()
 
