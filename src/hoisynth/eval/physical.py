@@ -816,21 +816,11 @@ class PhysicalBenchmark:
         )
 
 
-def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    a = np.asarray(axis, np.float64)
-    return a / np.linalg.norm(a) * angle
-
-
-def _rotation(aa: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_rotvec(aa).as_matrix()
-
-
 def benchmark_sequence(num_frames: int = 200, seed: int = 0, target_faces: int = 5000) -> object:
     """A two-hand ``HOISequence`` for timing: a ~``target_faces`` torus (6 cm / 2 cm radii) rests
     on the table for 30% of the frames while OpenHand hands approach it, then both hands hold
     it (palms pressed 3 mm into the tube) while it is lifted, carried and tilted."""
+    from scipy.spatial.transform import Rotation
 
     from hoisynth.data.sequence import HandTrack, HOISequence
     from hoisynth.geometry.bench import benchmark_torus
@@ -847,16 +837,16 @@ def benchmark_sequence(num_frames: int = 200, seed: int = 0, target_faces: int =
     s = u**3 * (10 - 15 * u + 6 * u**2)  # minimum-jerk progress of the carried phase
     obj_t = np.stack([0.12 * s, 0.05 * np.sin(np.pi * s), 0.02 + 0.15 * s], axis=1)
     obj_aa = np.stack([np.radians(30.0) * s, np.zeros_like(s), np.zeros_like(s)], axis=1)
-    obj_r = _rotation(obj_aa)
+    obj_r = Rotation.from_rotvec(obj_aa).as_matrix()
 
     hands = {}
     for side, sx in (("right", 1.0), ("left", -1.0)):
         pose = rng.normal(0.0, 0.08, 45)
         # Fingers along the tube (y), palm facing down onto it.
-        r_rel = _rotation(_axis_angle([0, 0, 1], np.pi / 2)) @ _rotation(
-            _axis_angle([1, 0, 0], sx * np.pi / 2)
+        r_rel = Rotation.from_rotvec([0.0, 0.0, np.pi / 2]) * Rotation.from_rotvec(
+            [sx * np.pi / 2, 0.0, 0.0]
         )
-        aa_rel = _axis_angle(*_rot_to_axis_angle(r_rel))
+        aa_rel = r_rel.as_rotvec()
         with torch.no_grad():
             out = model.forward(
                 torch.tensor(aa_rel[None], dtype=torch.float32),
@@ -883,7 +873,7 @@ def benchmark_sequence(num_frames: int = 200, seed: int = 0, target_faces: int =
         a = a**3 * (10 - 15 * a + 6 * a**2)
         away = np.array([sx * 0.25, -0.1, 0.15])[None] * (1.0 - a)[:, None]
         # Compose the object pose with the relative hand pose; forward rotates about the wrist.
-        orient = np.stack([_rot_to_axis_angle_vec(obj_r[i] @ r_rel) for i in range(num_frames)])
+        orient = (Rotation.from_matrix(obj_r) * r_rel).as_rotvec()
         transl = np.einsum("tij,j->ti", obj_r, wrist + t_rel) + obj_t + away - wrist[None]
         hands[side] = HandTrack(
             global_orient=orient.astype(np.float32),
@@ -901,18 +891,6 @@ def benchmark_sequence(num_frames: int = 200, seed: int = 0, target_faces: int =
         object_faces=mesh.faces.astype(np.int64),
         labels={"grasp_frame": grasp},
     )
-
-
-def _rot_to_axis_angle_vec(r: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_matrix(r).as_rotvec()
-
-
-def _rot_to_axis_angle(r: np.ndarray) -> tuple[np.ndarray, float]:
-    v = _rot_to_axis_angle_vec(r)
-    angle = float(np.linalg.norm(v))
-    return (v / angle if angle > 0 else np.array([1.0, 0.0, 0.0])), angle
 
 
 def benchmark_physical(

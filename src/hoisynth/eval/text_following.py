@@ -26,6 +26,7 @@ import numpy as np
 from hoisynth.data.index import IndexRecord
 from hoisynth.data.sequence import HOISequence
 from hoisynth.errors import EvaluationError
+from hoisynth.geometry.contact import CONTACT_DISTANCE_M, HOLD_MIN_VERTICES
 
 if TYPE_CHECKING:
     from hoisynth.pipeline import GenerationConfig, HOIPipeline
@@ -124,7 +125,10 @@ def evaluate_text_following(
         frames = np.arange(gen.num_frames)
         dist = hand_object_distances(gen, pipe.hand_model, frames, sdf)
         start = int(gen.labels.get("grasp_frame", 0))
-        contact = {s: (np.abs(d) < 0.005).sum(axis=1) >= 10 for s, d in dist.items()}
+        contact = {
+            s: (np.abs(d) < CONTACT_DISTANCE_M).sum(axis=1) >= HOLD_MIN_VERTICES
+            for s, d in dist.items()
+        }
         fraction = {s: float(c[start:].mean()) for s, c in contact.items()}
         on = [s for s in ("right", "left") if fraction.get(s, 0.0) >= 0.5]
         active = "both" if len(on) == 2 else on[0] if on else "none"

@@ -325,9 +325,9 @@ def render_openhand_gallery(
     """
     import torch
 
-    from hoisynth.hands.openhand import OpenHand
+    from hoisynth.hands import create
 
-    hand = OpenHand(flat_hand_mean=True)
+    hand = create("openhand", flat_hand_mean=True)
     faces = hand.faces("right").numpy()
     out = []
 

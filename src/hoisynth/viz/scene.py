@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hoisynth.errors import HoisynthError
+from hoisynth.geometry.contact import CONTACT_DISTANCE_M
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.hands.base import HandModel
 from hoisynth.viz.render import SKIN_RGB, MeshSpec
@@ -88,7 +89,7 @@ class SceneFrames:
     bounds: np.ndarray
     fps: float
     frame_ids: np.ndarray
-    contact_threshold: float = 0.005
+    contact_threshold: float = CONTACT_DISTANCE_M
     grasp_frame: int | None = None
     text: str = ""
     _table: list[MeshSpec] = field(default_factory=list, repr=False)
@@ -138,7 +139,7 @@ def hand_contacts(
     mesh: ObjectMesh,
     object_rotations: np.ndarray,
     object_transl: np.ndarray,
-    threshold: float = 0.005,
+    threshold: float = CONTACT_DISTANCE_M,
 ) -> np.ndarray:
     """(T, Vh) bool: hand vertices within ``threshold`` metres of the object, or inside it.
 
@@ -165,7 +166,7 @@ def build_scene(
     seq: HOISequence,
     hand_model: HandModel | None = None,
     *,
-    contact_threshold: float = 0.005,
+    contact_threshold: float = CONTACT_DISTANCE_M,
     frames: Sequence[int] | np.ndarray | None = None,
 ) -> SceneFrames:
     """Pose the hands and place the object for frames of ``seq``.

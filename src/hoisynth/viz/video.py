@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hoisynth._io import atomic_write_bytes
+from hoisynth.geometry.contact import CONTACT_DISTANCE_M
 from hoisynth.hands.base import HandModel
 from hoisynth.viz.render import RenderError, image_grid, render_meshes, save_png
 from hoisynth.viz.scene import SceneFrames, build_scene, frame_meshes
@@ -393,7 +394,7 @@ def render_sequence(
     shadows: bool = True,
     num_key_frames: int = 6,
     labels: bool = True,
-    contact_threshold: float = 0.005,
+    contact_threshold: float = CONTACT_DISTANCE_M,
     progress: bool = True,
 ) -> Path:
     """Render ``seq`` to ``out_path`` (.mp4, .gif or .png; see the module docstring).

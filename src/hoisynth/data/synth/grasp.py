@@ -34,6 +34,7 @@ import torch
 
 from hoisynth.data.objects import GraspRegion
 from hoisynth.errors import HoisynthError
+from hoisynth.geometry.contact import CONTACT_DISTANCE_M
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from hoisynth.geometry.sdf_grid import SDFGrid
@@ -305,7 +306,7 @@ class GraspSynthesizer:
         forward: np.ndarray | None = None,
         seed: int = 0,
         max_penetration: float = 0.002,
-        contact_tol: float = 0.005,
+        contact_tol: float = CONTACT_DISTANCE_M,
     ) -> GraspResult:
         """Optimise a grasp of ``region`` by ``side`` coming from ``hand_from`` (object frame)."""
         gtype = GRASP_TYPES[grasp_type]
