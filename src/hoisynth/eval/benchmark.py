@@ -45,13 +45,13 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hoisynth.errors import EvaluationError
 from hoisynth.eval.physics_labels import physics_keys, register_metrics
-from hoisynth.eval.recognition import DEFAULT_RECOGNIZER
+from hoisynth.eval.recognition import DEFAULT_RECOGNIZER, ActionRecognizer
 from hoisynth.eval.records import read_index, split_records, subset_records
 from hoisynth.eval.report import (
     FEATURE_METRIC_KEYS,
@@ -64,6 +64,10 @@ from hoisynth.eval.report import (
     evaluate_sequence,
     summarize,
 )
+
+if TYPE_CHECKING:
+    from hoisynth.eval.motion_text import MotionTextEvaluator
+    from hoisynth.hands import HandModelSet
 
 #: Columns of the Markdown table (the CSV/JSON have every metric).
 TABLE_METRICS: tuple[str, ...] = (
@@ -228,12 +232,12 @@ class _Row:
 
 
 def _feature_summary(
-    recognizer,  # noqa: ANN001
+    recognizer: ActionRecognizer,
     seqs: list,
     actions: list[str],
     ref_emb: np.ndarray,
     cfg: BenchmarkConfig,
-    hand_model,  # noqa: ANN001
+    hand_model: HandModelSet,
 ) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
     from hoisynth.eval.feature_metrics import feature_metrics, top1_accuracy
     from hoisynth.eval.recognition import embed_sequences
@@ -254,13 +258,13 @@ def _feature_summary(
 
 
 def _evaluator_summary(
-    evaluator,  # noqa: ANN001
+    evaluator: MotionTextEvaluator,
     seqs: list,
     actions: list[str],
     texts: list[str],
     reference: tuple[np.ndarray, np.ndarray] | None,
     cfg: BenchmarkConfig,
-    hand_model,  # noqa: ANN001
+    hand_model: HandModelSet,
 ) -> tuple[dict[str, Summary], np.ndarray, np.ndarray]:
     """The evaluator's columns of one row (bootstrap intervals where there are), the
     per-sequence hits of the direction-aware AR and the row's embeddings (FID-MT features)."""
