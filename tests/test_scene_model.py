@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
@@ -26,9 +28,7 @@ class _HashText:
 
     name, dim = "test-hash", 384
 
-    def encode(self, texts):  # noqa: ANN001, ANN202
-        from types import SimpleNamespace
-
+    def encode(self, texts: list[str]) -> SimpleNamespace:
         vecs = [np.random.default_rng(sum(map(ord, t))).normal(size=self.dim) for t in texts]
         vecs = [v / np.linalg.norm(v) for v in vecs]  # unit norm, like MiniLM's pooled output
         return SimpleNamespace(pooled=torch.tensor(np.stack(vecs), dtype=torch.float32))

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hoisynth.data.objects import builtin_object
+from hoisynth.data.objects import ProceduralObject, builtin_object
 from hoisynth.data.sequence import HOISequence
+from hoisynth.data.synth.choreography import Choreography
 from hoisynth.scene import Scene, sample_scene
 from hoisynth.scene.paths import object_clearance
 from hoisynth.scene.synth import (
@@ -64,7 +67,15 @@ class _Kin:
     hand: object = None
 
 
-def _object_only(spec, obj, grasps, kin, config, planner=None, sink: float = 0.0):  # noqa: ANN001
+def _object_only(
+    spec: _Spec,
+    obj: ProceduralObject,
+    grasps: None,
+    kin: _Kin,
+    config: None,
+    planner: Callable[..., Choreography] | None = None,
+    sink: float = 0.0,
+) -> HOISequence:
     """A stand-in for compose_sequence without hands: the object follows the plan."""
     rng = np.random.default_rng(spec.seed)
     start = np.array([0.0, 0.04, 0.0])
@@ -109,7 +120,7 @@ def test_goal_placements_carry_scene_goal_labels_and_captions():
 def test_a_sequence_that_always_collides_falls_back_to_the_table():
     spec = _Spec(0, "train", OBJ.name, "drink", "right", 5)
 
-    def sinking(*args, **kwargs):  # noqa: ANN002, ANN003
+    def sinking(*args: Any, **kwargs: Any) -> HOISequence:
         return _object_only(*args, **kwargs, sink=0.01)  # 1 cm into the table
 
     seq = compose_in_scene(sinking, spec, OBJ, None, _Kin(), None, SceneSynthConfig(tries=3))

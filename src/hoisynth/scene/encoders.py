@@ -92,7 +92,7 @@ class SceneEncoder(nn.Module):
 
 
 class NoSceneEncoder(SceneEncoder):
-    def forward(self, batch: SceneBatch | None) -> SceneEncoding:  # noqa: ARG002
+    def forward(self, batch: SceneBatch | None) -> SceneEncoding:  # no scene: batch unused
         return SceneEncoding()
 
 

@@ -286,7 +286,7 @@ def read_point_file(path: str | Path, n_surface: int = 20000, seed: int = 0) -> 
 
     try:
         geom = trimesh.load(str(path), force=None, process=False)
-    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds
+    except Exception as exc:  # trimesh raises many kinds
         raise SceneError(
             f"trimesh cannot read {path.name} ({exc}); export it as .ply or .obj"
         ) from exc
