@@ -141,6 +141,19 @@ def test_a_bad_join_or_sampler_is_refused_before_any_sampling(pipe, monkeypatch)
         pipe.generate_features(text, "glass_medium", config=GenerationConfig(steps=0))
 
 
+def test_one_generation_parses_its_prompt_once(pipe) -> None:
+    """The lengths, the holding hands, the prompt code and the contact track all read one
+    Prompt value (text.prompt.parse_prompt, cached): a second parse of the text is a hit."""
+    from hoisynth.text.prompt import parse_prompt
+
+    text = "Using both hands, the person lifts the glass and puts it back down."
+    parse_prompt.cache_clear()
+    cfg = GenerationConfig(steps=3, num_frames=60, grasp_frames=30)
+    pipe.generate(text, "glass_medium", 1, 0, cfg)
+    info = parse_prompt.cache_info()
+    assert info.misses == 1 and info.hits >= 2
+
+
 def test_metadata_records_the_sampler_and_steps_actually_run(pipe) -> None:
     from hoisynth.generative.sampling import SAMPLERS
 
