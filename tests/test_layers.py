@@ -203,3 +203,18 @@ def test_no_import_cycle_between_modules() -> None:
 def test_no_lower_layer_imports_a_higher_one() -> None:
     found = back_edges(source_graph())
     assert not found, "\n".join(found)
+
+
+def test_the_readme_layout_names_every_top_level_part() -> None:
+    """README.md's layout block lists each folder and top-level module of the package, and its
+    layer diagram names each entry of :data:`LAYERS`."""
+    readme = (SRC.parent / "README.md").read_text()
+    start = readme.index("## Layout")
+    section = readme[start : readme.index("\n## ", start + 1)]
+    package = SRC / "hoisynth"
+    parts = [p.name + "/" for p in package.iterdir() if p.is_dir() and not p.name.startswith("_")]
+    parts += [p.name for p in package.glob("*.py") if p.name != "__init__.py"]
+    missing = [p for p in sorted(parts) if p not in section]
+    assert not missing, f"README.md's layout does not name {missing}; add them there"
+    unnamed = [n for layer in LAYERS for n in layer if n != "hoisynth" and n not in section]
+    assert not unnamed, f"README.md's layer order does not name {unnamed}"
