@@ -319,6 +319,54 @@ def _handover_target(place: str | None, pick: _Picker) -> str:
     return who
 
 
+#: The clauses of the actions done with the object held, by step verb: ``{o}`` the object (or
+#: "it" once named), ``{h}`` the hand phrase (may be empty), ``{it}`` / ``{its}`` its pronouns,
+#: ``{into}`` where a pour goes (may be empty).
+_HELD_CLAUSES: dict[str, tuple[str, ...]] = {
+    "inspect": (
+        "brings {o} in front of their eyes and rotates {it}{h} to inspect {it}",
+        "rotates {o}{h} in front of their eyes to examine {it}",
+        "inspects {o} closely at eye level, turning {it} around{h}",
+        "holds {o} up to their eyes and turns {it} around{h} to look at {it} from all sides",
+        "examines {o}{h}, rotating {it} in front of their eyes",
+        "takes a close look at {o}{h}, turning {it} this way and that",
+        "has a good look at {o}{h} from every side",
+    ),
+    "drink": (
+        "brings {o} to their mouth{h} to take a sip",
+        "drinks from {o}{h}",
+        "takes a sip from {o}{h}",
+        "raises {o} to their mouth{h} and drinks from {it}",
+        "takes a drink from {o}{h}",
+        "sips from {o}{h}",
+    ),
+    "pour": (
+        "tilts {o}{h} to pour{into}",
+        "pours from {o}{h}{into}",
+        "tilts {o} sideways{h} as if pouring{into}",
+        "tips {o} over{h} to pour out {its} contents{into}",
+        "tilts {o}{h} and pours{into}",
+        "pours something out of {o}{h}{into}",
+    ),
+    "shake": (
+        "shakes {o}{h} several times",
+        "shakes {o} vigorously{h}",
+        "holds {o} up and shakes {it}{h} a few times",
+        "shakes {o} up and down{h}",
+        "gives {o} a shake{h}",
+        "gives {o} a few quick shakes{h}",
+        "shakes {o} back and forth{h} a few times",
+    ),
+    "turn_over": (
+        "turns {o} over{h}",
+        "flips {o} over{h}",
+        "turns {o} upside down{h}",
+        "rolls {o} upside down{h}",
+        "flips {o}{h} so that {its} top faces down",
+    ),
+}
+
+
 class _Narrator:
     """Turns a plan into one detailed sentence, tracking what has been said."""
 
@@ -481,78 +529,28 @@ class _Narrator:
         )
 
     def inspect(self, hand: str, place: str | None) -> str:
-        o = self.obj()
-        h = self.hand_phrase(hand)
-        it = self.it
-        return self.pick.choice(
-            (
-                f"brings {o} in front of their eyes and rotates {it}{h} to inspect {it}",
-                f"rotates {o}{h} in front of their eyes to examine {it}",
-                f"inspects {o} closely at eye level, turning {it} around{h}",
-                f"holds {o} up to their eyes and turns {it} around{h} to look at {it} "
-                "from all sides",
-                f"examines {o}{h}, rotating {it} in front of their eyes",
-                f"takes a close look at {o}{h}, turning {it} this way and that",
-                f"has a good look at {o}{h} from every side",
-            )
-        )
+        return self._held("inspect", hand)
 
     def drink(self, hand: str, place: str | None) -> str:
-        o = self.obj()
-        h = self.hand_phrase(hand)
-        return self.pick.choice(
-            (
-                f"brings {o} to their mouth{h} to take a sip",
-                f"drinks from {o}{h}",
-                f"takes a sip from {o}{h}",
-                f"raises {o} to their mouth{h} and drinks from {self.it}",
-                f"takes a drink from {o}{h}",
-                f"sips from {o}{h}",
-            )
-        )
+        return self._held("drink", hand)
 
     def pour(self, hand: str, place: str | None) -> str:
         into = f" into {_place_phrase(place, moving=False)[1]}" if place else ""
-        o = self.obj()
-        h = self.hand_phrase(hand)
-        return self.pick.choice(
-            (
-                f"tilts {o}{h} to pour{into}",
-                f"pours from {o}{h}{into}",
-                f"tilts {o} sideways{h} as if pouring{into}",
-                f"tips {o} over{h} to pour out {self.its} contents{into}",
-                f"tilts {o}{h} and pours{into}",
-                f"pours something out of {o}{h}{into}",
-            )
-        )
+        return self._held("pour", hand, into=into)
 
     def shake(self, hand: str, place: str | None) -> str:
-        o = self.obj()
-        h = self.hand_phrase(hand)
-        return self.pick.choice(
-            (
-                f"shakes {o}{h} several times",
-                f"shakes {o} vigorously{h}",
-                f"holds {o} up and shakes {self.it}{h} a few times",
-                f"shakes {o} up and down{h}",
-                f"gives {o} a shake{h}",
-                f"gives {o} a few quick shakes{h}",
-                f"shakes {o} back and forth{h} a few times",
-            )
-        )
+        return self._held("shake", hand)
 
     def turn_over(self, hand: str, place: str | None) -> str:
+        return self._held("turn_over", hand)
+
+    def _held(self, verb: str, hand: str, **extra: str) -> str:
+        """A clause of :data:`_HELD_CLAUSES`: the object named (or "it"), then the hand phrase,
+        then one template drawn, in that order (the order the picker is asked in)."""
         o = self.obj()
         h = self.hand_phrase(hand)
-        return self.pick.choice(
-            (
-                f"turns {o} over{h}",
-                f"flips {o} over{h}",
-                f"turns {o} upside down{h}",
-                f"rolls {o} upside down{h}",
-                f"flips {o}{h} so that {self.its} top faces down",
-            )
-        )
+        names = dict(o=o, h=h, it=self.it, its=self.its, **extra)
+        return self.pick.choice(tuple(t.format(**names) for t in _HELD_CLAUSES[verb]))
 
     def pick_place_repeat(self, hand: str, place: str | None) -> str:
         prep, target = _place_phrase(place, moving=False)
