@@ -1,13 +1,15 @@
-"""Small helpers shared by the diffusion and flow processes (masked loss, seeded noise)."""
+"""Small helpers shared by the diffusion and flow processes (masked loss, seeded noise, the
+``training_loss`` shortcut)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
 from hoisynth.errors import GenerativeConfigError
-from hoisynth.models.conditioning import Condition
+from hoisynth.models.conditioning import Condition, Denoiser
 
 
 @dataclass
@@ -28,6 +30,22 @@ class TrainOutput:
     prediction: torch.Tensor
     x_noisy: torch.Tensor
     t: torch.Tensor
+
+
+class TrainingLoss:
+    """``training_loss``: the ``(loss, logs)`` of the process's own ``training_step``."""
+
+    def training_loss(
+        self,
+        net: Denoiser,
+        x: torch.Tensor,
+        cond: Condition | None,
+        frame_mask: torch.Tensor | None = None,
+        **kwargs: Any,
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """``(loss, logs)`` of :meth:`training_step` (same arguments; ``x`` is the clean data)."""
+        out = self.training_step(net, x, cond, frame_mask, **kwargs)  # type: ignore[attr-defined]
+        return out.loss, out.logs
 
 
 def masked_mse(

@@ -14,12 +14,12 @@ per-step updates they use.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import torch
 
 from hoisynth.errors import GenerativeConfigError
-from hoisynth.generative._common import TrainOutput, frame_mask_of, masked_mse, randn
+from hoisynth.generative._common import TrainingLoss, TrainOutput, frame_mask_of, masked_mse, randn
 from hoisynth.generative.schedules import SCHEDULES, NoiseSchedule
 from hoisynth.models.conditioning import Condition, Denoiser
 
@@ -142,7 +142,7 @@ def _coef(values: torch.Tensor, t_int: torch.Tensor | int, like: torch.Tensor) -
     return out.view(-1, *([1] * (like.dim() - 1)))
 
 
-class GaussianDiffusion:
+class GaussianDiffusion(TrainingLoss):
     """Forward noising, training loss, conversions and per-step reverse updates.
 
     Args:
@@ -271,18 +271,6 @@ class GaussianDiffusion:
         loss, logs = masked_mse(out, target, frame_mask_of(frame_mask, cond, x0), feature_weights)
         x0_hat, _ = self.split_prediction(out, x_t, t_int)
         return TrainOutput(loss, logs, x0_hat, x_t, t)
-
-    def training_loss(
-        self,
-        net: Denoiser,
-        x0: torch.Tensor,
-        cond: Condition | None,
-        frame_mask: torch.Tensor | None = None,
-        **kwargs: Any,
-    ) -> tuple[torch.Tensor, dict[str, float]]:
-        """``(loss, logs)`` of :meth:`training_step` (same arguments)."""
-        out = self.training_step(net, x0, cond, frame_mask, **kwargs)
-        return out.loss, out.logs
 
     # ------------------------------------------------------------------ sampling steps
     def default_spacing(self) -> str:

@@ -23,12 +23,12 @@ The network is called as ``net(x_tau, tau, cond)`` and outputs either the clean 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import torch
 
 from hoisynth.errors import GenerativeConfigError
-from hoisynth.generative._common import TrainOutput, frame_mask_of, masked_mse, randn
+from hoisynth.generative._common import TrainingLoss, TrainOutput, frame_mask_of, masked_mse, randn
 from hoisynth.models.conditioning import Condition, Denoiser
 
 FLOW_PREDICTIONS = ("x", "v")
@@ -96,7 +96,7 @@ def _bc(tau: torch.Tensor | float, like: torch.Tensor) -> torch.Tensor:
     return tau.view(-1, *([1] * (like.dim() - 1)))
 
 
-class FlowMatching:
+class FlowMatching(TrainingLoss):
     """OT probability path, target velocity, conversions, time sampling and training loss.
 
     Args:
@@ -225,18 +225,6 @@ class FlowMatching:
         loss, logs = masked_mse(pred, target, mask, feature_weights)
         x1_hat, _ = self.split_prediction(out, x_tau, tau)
         return TrainOutput(loss, logs, x1_hat, x_tau, tau)
-
-    def training_loss(
-        self,
-        net: Denoiser,
-        x1: torch.Tensor,
-        cond: Condition | None,
-        frame_mask: torch.Tensor | None = None,
-        **kwargs: Any,
-    ) -> tuple[torch.Tensor, dict[str, float]]:
-        """``(loss, logs)`` of :meth:`training_step` (same arguments)."""
-        out = self.training_step(net, x1, cond, frame_mask, **kwargs)
-        return out.loss, out.logs
 
     # ------------------------------------------------------------------ sampling grid
     def time_grid(self, steps: int, shift: float = 1.0) -> list[float]:
