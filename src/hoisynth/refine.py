@@ -315,9 +315,13 @@ def _settle_after_release(
                 hp[t] = (1 - w) * hp[end] + w * track.hand_pose[t]
                 tr[t] = (1 - w) * tr[end] + w * track.transl[t]
             hands[side] = HandTrack(
-                go.astype(np.float32), hp.astype(np.float32), tr.astype(np.float32),
-                track.betas, track.scale, track.present,
-            )  # fmt: skip
+                go.astype(np.float32),
+                hp.astype(np.float32),
+                tr.astype(np.float32),
+                track.betas,
+                track.scale,
+                track.present,
+            )
     return replace(
         seq,
         object_transl=transl.astype(np.float32),

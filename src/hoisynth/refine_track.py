@@ -455,9 +455,13 @@ def consistent_track(
         w, anchor = wrists[s][2][:, None], wrists[s][3]
         pose = (1 - w) * track.hand_pose + w * track.hand_pose[anchor]
         hands[s] = HandTrack(
-            go.astype(np.float32), pose.astype(np.float32), (pos[s] - wrist0[s]).astype(np.float32),
-            track.betas, track.scale, track.present,
-        )  # fmt: skip
+            go.astype(np.float32),
+            pose.astype(np.float32),
+            (pos[s] - wrist0[s]).astype(np.float32),
+            track.betas,
+            track.scale,
+            track.present,
+        )
     orient = matrix_to_axis_angle(torch.as_tensor(rot_n, dtype=torch.float64)).numpy()
     meta = dict(seq.metadata)
     meta["contact_track"] = {

@@ -171,8 +171,15 @@ def prepare_features(
         with mp.get_context("spawn").Pool(
             workers, _feature_worker_init, (full_cfg, name, where, None)
         ) as pool:
-            rows = list(tqdm(pool.imap(_feature_worker, files, chunksize=8), total=len(files),
-                             desc="features", unit="seq", disable=not progress))  # fmt: skip
+            rows = list(
+                tqdm(
+                    pool.imap(_feature_worker, files, chunksize=8),
+                    total=len(files),
+                    desc="features",
+                    unit="seq",
+                    disable=not progress,
+                )
+            )
     else:
         _feature_worker_init(full_cfg, name, where, hand_model)
         rows = [
@@ -318,8 +325,9 @@ class HOIStageDataset(Dataset):
         text_path = directory / "features" / f"text_{text_encoder_name}.npz"
         self.text_table = TextTable(text_path) if text_path.is_file() else None
         if self.text_table is not None:  # text-conditioned: sequences without a text sit out
-            with_text = [i for i in self.indices if any(self._texts[i].get(lv) for lv in
-                                                        TEXT_LEVEL_WEIGHTS)]  # fmt: skip
+            with_text = [
+                i for i in self.indices if any(self._texts[i].get(lv) for lv in TEXT_LEVEL_WEIGHTS)
+            ]
             if not with_text:
                 raise HoisynthError(
                     f"no {split!r} sequence of {directory} has a text; prepare GRAB with "

@@ -1074,9 +1074,13 @@ def prepare_grab(
             )
         )
     result.index = DatasetIndex(
-        records, source="grab", hand_model="mano", fps=fps, split_scheme=scheme,
+        records,
+        source="grab",
+        hand_model="mano",
+        fps=fps,
+        split_scheme=scheme,
         info={"text_source": texts.origin, "mirror": bool(mirror)},
-    )  # fmt: skip
+    )
     atomic_write_text(out / "splits.json", json.dumps(result.splits, indent=1) + "\n")
     result.index.write(out)  # last: a folder with an index is a finished dataset
     return result

@@ -488,9 +488,10 @@ def _kid_bootstrap(
     vx = ia[:, None] != ia[None, :]
     vy = ib[:, None] != ib[None, :]
     return float(
-        (sx * vx).sum() / max(vx.sum(), 1) + (sy * vy).sum() / max(vy.sum(), 1)
+        (sx * vx).sum() / max(vx.sum(), 1)
+        + (sy * vy).sum() / max(vy.sum(), 1)
         - 2 * kxy[np.ix_(ia, ib)].mean()
-    )  # fmt: skip
+    )
 
 
 def bootstrap_fid_kid(

@@ -84,20 +84,46 @@ __all__ = [
 
 #: The per-sequence keys, in report order.
 FUNCTIONAL_KEYS: tuple[str, ...] = (
-    "unsupported_moving_frames", "unsupported_max_speed", "unsupported_ok", "floating_frames",
-    "pre_contact_displacement_m", "join_jump_m", "max_object_step_m", "table_penetration_mm",
-    "right_table_penetration_mm", "left_table_penetration_mm", "hand_hand_penetration_mm",
-    "end_height_m", "put_down_ok", "shake_oscillations", "shake_ok", "pour_tilt_deg", "pour_ok",
-    "handover_displacement_m", "handover_ok", "pass_ok", "action_check_ok",
-)  # fmt: skip
+    "unsupported_moving_frames",
+    "unsupported_max_speed",
+    "unsupported_ok",
+    "floating_frames",
+    "pre_contact_displacement_m",
+    "join_jump_m",
+    "max_object_step_m",
+    "table_penetration_mm",
+    "right_table_penetration_mm",
+    "left_table_penetration_mm",
+    "hand_hand_penetration_mm",
+    "end_height_m",
+    "put_down_ok",
+    "shake_oscillations",
+    "shake_ok",
+    "pour_tilt_deg",
+    "pour_ok",
+    "handover_displacement_m",
+    "handover_ok",
+    "pass_ok",
+    "action_check_ok",
+)
 
 
 #: The columns of the benchmark's functional table.
 FUNCTIONAL_TABLE: tuple[str, ...] = (
-    "unsupported_ok", "unsupported_max_speed", "floating_frames", "pre_contact_displacement_m",
-    "join_jump_m", "table_penetration_mm", "hand_hand_penetration_mm", "put_down_ok",
-    "action_check_ok", "shake_ok", "pour_ok", "handover_ok", "pass_ok",
-)  # fmt: skip
+    "unsupported_ok",
+    "unsupported_max_speed",
+    "floating_frames",
+    "pre_contact_displacement_m",
+    "join_jump_m",
+    "table_penetration_mm",
+    "hand_hand_penetration_mm",
+    "put_down_ok",
+    "action_check_ok",
+    "shake_ok",
+    "pour_ok",
+    "handover_ok",
+    "pass_ok",
+)
 
 #: key -> (column label, unit, which way is better) for the report tables.
 FUNCTIONAL_INFO: dict[str, tuple[str, str, str]] = {
@@ -389,10 +415,17 @@ def functional_metrics(
     for side in ("right", "left"):
         m.setdefault(f"{side}_table_penetration_mm", float("nan"))
     if len(outputs) == 2:
-        m["hand_hand_penetration_mm"] = float(
-            hand_hand_depth(verts["right"], verts["left"], outputs["right"].faces.numpy(),
-                            outputs["left"].faces.numpy()).max()
-        ) * 1000.0  # fmt: skip
+        m["hand_hand_penetration_mm"] = (
+            float(
+                hand_hand_depth(
+                    verts["right"],
+                    verts["left"],
+                    outputs["right"].faces.numpy(),
+                    outputs["left"].faces.numpy(),
+                ).max()
+            )
+            * 1000.0
+        )
     else:
         m["hand_hand_penetration_mm"] = 0.0
     # (d) end state
@@ -403,8 +436,16 @@ def functional_metrics(
     else:
         m["put_down_ok"] = float("nan")
     # (e) action-specific
-    for key in ("shake_oscillations", "shake_ok", "pour_tilt_deg", "pour_ok",
-                "handover_displacement_m", "handover_ok", "pass_ok", "action_check_ok"):  # fmt: skip
+    for key in (
+        "shake_oscillations",
+        "shake_ok",
+        "pour_tilt_deg",
+        "pour_ok",
+        "handover_displacement_m",
+        "handover_ok",
+        "pass_ok",
+        "action_check_ok",
+    ):
         m[key] = float("nan")
     pass_order = None
     transl = np.asarray(seq.object_transl, np.float64)  # type: ignore[attr-defined]

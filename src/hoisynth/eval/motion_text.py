@@ -135,9 +135,13 @@ class MotionRaw:
         if reverse:
             idx = idx[::-1]
         return MotionRaw(
-            self.joints[idx], self.present, self.obj_t[idx], self.obj_r[idx], self.dist[idx],
+            self.joints[idx],
+            self.present,
+            self.obj_t[idx],
+            self.obj_r[idx],
+            self.dist[idx],
             self.extents,
-        )  # fmt: skip
+        )
 
 
 @functools.lru_cache(maxsize=1)
@@ -230,8 +234,11 @@ def summary_targets(raw: MotionRaw, max_frames: int = 200) -> np.ndarray:
     for k in range(2):
         w = raw.joints[:, k, 0]
         if raw.present[k]:
-            hands += [np.linalg.norm(np.diff(w, axis=0), axis=1).sum(), (w[:, 2] - w[0, 2]).max(),
-                      np.linalg.norm(w[-1] - w[0])]  # fmt: skip
+            hands += [
+                np.linalg.norm(np.diff(w, axis=0), axis=1).sum(),
+                (w[:, 2] - w[0, 2]).max(),
+                np.linalg.norm(w[-1] - w[0]),
+            ]
         else:
             hands += [0.0, 0.0, 0.0]
     return np.concatenate(
@@ -303,8 +310,16 @@ class MotionTextConfig:
 
     def validate(self) -> None:
         """Raise :class:`TrainingConfigError` naming the first bad setting."""
-        for name in ("hidden", "layers", "embed_dim", "latent_dim", "text_hidden", "max_frames",
-                     "epochs", "texts_per_level"):  # fmt: skip
+        for name in (
+            "hidden",
+            "layers",
+            "embed_dim",
+            "latent_dim",
+            "text_hidden",
+            "max_frames",
+            "epochs",
+            "texts_per_level",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise TrainingConfigError(f"{name} must be a positive integer, got {value!r}")
@@ -386,9 +401,10 @@ class MotionTextEvaluator(nn.Module):
         )
         self.motion_proj = nn.Linear(e, config.latent_dim)
         self.text_proj = nn.Sequential(
-            nn.Linear(self.text_dim, config.text_hidden), nn.GELU(),
+            nn.Linear(self.text_dim, config.text_hidden),
+            nn.GELU(),
             nn.Linear(config.text_hidden, config.latent_dim),
-        )  # fmt: skip
+        )
         self.action_head = nn.Linear(e, len(self.classes))
         self.direction_head = nn.Linear(e, 1)
         self.hands_head = nn.Linear(e, len(HANDS_CLASSES))
@@ -467,7 +483,7 @@ class MotionTextEvaluator(nn.Module):
                 hand_model,
                 self.config.fps,
                 self.config.max_frames,
-            )  # fmt: skip
+            )
             for s in seqs
         ]
         return self.embed_raw(raws, batch_size)
@@ -669,9 +685,12 @@ def _crop(raw: MotionRaw, config: MotionTextConfig, gen: torch.Generator) -> Mot
 
 
 def _info_nce(
-    motion: torch.Tensor, reversed_: torch.Tensor, text: torch.Tensor, text_ids: torch.Tensor,
+    motion: torch.Tensor,
+    reversed_: torch.Tensor,
+    text: torch.Tensor,
+    text_ids: torch.Tensor,
     temperature: float,
-) -> torch.Tensor:  # fmt: skip
+) -> torch.Tensor:
     """Symmetric InfoNCE; identical texts are not negatives; reversed motions are extra
     negatives of the texts."""
     b = motion.shape[0]
@@ -800,8 +819,10 @@ def train_evaluator(
                     emb = model.encode_motion(x, lengths)
                     n = len(batch)
                     lat = model.motion_latent(emb)
-                    pick = [it.texts[int(torch.randint(len(it.texts), (), generator=gen))]
-                            for it in batch]  # fmt: skip
+                    pick = [
+                        it.texts[int(torch.randint(len(it.texts), (), generator=gen))]
+                        for it in batch
+                    ]
                     tid = torch.tensor(pick)
                     text = model.text_latent(pooled[tid])
                     loss_nce = _info_nce(lat[:n], lat[n:], text, tid, config.temperature)
@@ -814,8 +835,9 @@ def train_evaluator(
                     hands = torch.tensor([it.hands for it in batch] * 2)
                     loss_hands = (
                         F.cross_entropy(model.hands_head(emb), hands, ignore_index=-1)
-                        if (hands >= 0).any() else emb.sum() * 0.0
-                    )  # fmt: skip
+                        if (hands >= 0).any()
+                        else emb.sum() * 0.0
+                    )
                     both = crops + revs
                     reg = torch.from_numpy(np.stack([summary_targets(c, mf) for c in both]))
                     reg = (reg - model.reg_mean.float()) / model.reg_std.float()
@@ -824,8 +846,14 @@ def train_evaluator(
                     loss_contact = F.binary_cross_entropy_with_logits(
                         model.contact_head(emb), contact
                     )
-                    loss = (w[0] * loss_nce + w[1] * loss_act + w[2] * loss_dir
-                            + w[3] * loss_hands + w[4] * loss_obj + w[5] * loss_contact)  # fmt: skip
+                    loss = (
+                        w[0] * loss_nce
+                        + w[1] * loss_act
+                        + w[2] * loss_dir
+                        + w[3] * loss_hands
+                        + w[4] * loss_obj
+                        + w[5] * loss_contact
+                    )
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
                     nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -1021,9 +1049,14 @@ def evaluate_evaluator(
     dataset_dir = Path(dataset_dir)
     records = split_records(dataset_dir, split)
     items, table = load_items(
-        dataset_dir, records, evaluator.classes, evaluator.config, hand_model, progress,
+        dataset_dir,
+        records,
+        evaluator.classes,
+        evaluator.config,
+        hand_model,
+        progress,
         f"features ({split})",
-    )  # fmt: skip
+    )
     fwd = evaluator.embed_raw([it.raw for it in items])
     rev = evaluator.embed_raw([it.raw.window(0, it.raw.num_frames, True) for it in items])
     actions = [r.action for r in records]
@@ -1034,9 +1067,14 @@ def evaluate_evaluator(
             split_records(dataset_dir, reference_split), reference_items, seed + 1
         )
         ref_items, _ = load_items(
-            dataset_dir, refs, evaluator.classes, evaluator.config, hand_model, progress,
+            dataset_dir,
+            refs,
+            evaluator.classes,
+            evaluator.config,
+            hand_model,
+            progress,
             f"features ({reference_split})",
-        )  # fmt: skip
+        )
         reference = (
             evaluator.embed_raw([it.raw for it in ref_items]).embedding,
             np.asarray([r.action for r in refs]),

@@ -100,8 +100,16 @@ def _all_text_labels() -> list[TextLabels]:
     """One TextLabels per action class and hand for every test object's display name."""
     from hoisynth.data.texts import ActionStep, TextLabels
 
-    names = ("mug", "apple", "toy train", "elephant", "alarm clock", "small pyramid",
-             "medium cylinder", "large torus")  # fmt: skip
+    names = (
+        "mug",
+        "apple",
+        "toy train",
+        "elephant",
+        "alarm clock",
+        "small pyramid",
+        "medium cylinder",
+        "large torus",
+    )
     plans = {
         "lift_place": lambda h: [("lift", h, None), ("place", h, "table")],
         "pick_place_repeat": lambda h: [("pick_place_repeat", h, None)],
@@ -109,7 +117,7 @@ def _all_text_labels() -> list[TextLabels]:
             ("lift", "right", None),
             ("pass", "right->left", None),
             ("place", "left", "table"),
-        ],  # fmt: skip
+        ],
         "handover": lambda h: [("lift", h, None), ("handover", h, "right_shoulder")],
         "inspect": lambda h: [("lift", h, None), ("inspect", h, None), ("place", h, "table")],
         "drink": lambda h: [("lift", h, None), ("drink", h, None), ("place", h, "table")],
@@ -161,8 +169,11 @@ class ParaphraseResult:
             vals = vals[np.isfinite(vals)]
             out[key] = float(vals.mean()) if vals.size else float("nan")
         for action in sorted({p.action for p in self.prompts}):
-            hits = [r == p.action for r, p in zip(self.recognized, self.prompts, strict=True)
-                    if p.action == action]  # fmt: skip
+            hits = [
+                r == p.action
+                for r, p in zip(self.recognized, self.prompts, strict=True)
+                if p.action == action
+            ]
             out[f"action_accuracy_{action}"] = float(np.mean(hits))
         return out
 

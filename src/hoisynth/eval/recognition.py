@@ -245,9 +245,12 @@ class ActionRecognizer(nn.Module):
         self.register_buffer("feat_std", torch.ones(d))
         self.input_proj = nn.Linear(d, h)
         self.gru = nn.GRU(
-            h, h, num_layers=config.layers, batch_first=True,
+            h,
+            h,
+            num_layers=config.layers,
+            batch_first=True,
             dropout=config.dropout if config.layers > 1 else 0.0,
-        )  # fmt: skip
+        )
         # Last state + mean over frames: the mean keeps early frames (the approach) in view.
         self.embed_head = nn.Sequential(
             nn.Linear(2 * h, h), nn.GELU(), nn.Linear(h, config.embed_dim)
@@ -552,8 +555,9 @@ def train_recognizer(
     schedule = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total) / total))
     )
-    bar = tqdm(total=total, desc=f"recognizer ({config.variant})", unit="step",
-               disable=not progress)  # fmt: skip
+    bar = tqdm(
+        total=total, desc=f"recognizer ({config.variant})", unit="step", disable=not progress
+    )
     epoch_losses = []
     model.train()
     try:

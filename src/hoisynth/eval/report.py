@@ -583,9 +583,12 @@ def evaluate_folder(
     report = build_report(gen, ref, cfg)
     if evaluator is not None:
         add_evaluator_columns(
-            report, evaluator, [s for _, s in gen_items],
-            [s for _, s in ref_items] if ref_items else None, model_for,
-        )  # fmt: skip
+            report,
+            evaluator,
+            [s for _, s in gen_items],
+            [s for _, s in ref_items] if ref_items else None,
+            model_for,
+        )
     return report
 
 

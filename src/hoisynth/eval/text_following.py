@@ -47,11 +47,13 @@ class TextFollowingResult:
         acc = ", ".join(
             f"{k} {v:.2f} (n={self.hand_counts.get(k, 0)})" for k, v in self.hand_accuracy.items()
         )
-        return "\n".join([
-            "| samples | hand accuracy | held while moved | mean penetration (mm) |",
-            "| --- | --- | --- | --- |",
-            f"| {self.samples} | {acc} | {self.held_while_moved:.2f} | {self.mean_penetration_mm:.2f} |",
-        ])  # fmt: skip
+        return "\n".join(
+            [
+                "| samples | hand accuracy | held while moved | mean penetration (mm) |",
+                "| --- | --- | --- | --- |",
+                f"| {self.samples} | {acc} | {self.held_while_moved:.2f} | {self.mean_penetration_mm:.2f} |",
+            ]
+        )
 
 
 def held_while_moved(seq: HOISequence, in_contact: np.ndarray) -> bool:
@@ -108,9 +110,11 @@ def evaluate_text_following(
         if named is None or named != rec.active_hands:
             continue
         # A built-in object by name (its shipped mesh and SDF); any other (GRAB) from the file.
-        obj = rec.object if rec.object in builtin else ObjectMesh.from_trimesh(
-            seq.object_mesh_trimesh(), repair=False, name=rec.object
-        )  # fmt: skip
+        obj = (
+            rec.object
+            if rec.object in builtin
+            else ObjectMesh.from_trimesh(seq.object_mesh_trimesh(), repair=False, name=rec.object)
+        )
         chosen.append((rec, text, named, obj))
         taken[named] += 1
     if not chosen:
@@ -134,12 +138,18 @@ def evaluate_text_following(
         active = "both" if len(on) == 2 else on[0] if on else "none"
         any_contact = np.any(np.stack(list(contact.values())), axis=0)
         depth = np.concatenate([np.maximum(-d.min(axis=1), 0.0) for d in dist.values()])
-        rows.append({
-            "file": rec.file, "object": rec.object, "text": text, "named": named,
-            "active": active, "contact_fraction": fraction,
-            "held_while_moved": held_while_moved(gen, any_contact),
-            "mean_penetration_mm": float(depth.mean() * 1000),
-        })  # fmt: skip
+        rows.append(
+            {
+                "file": rec.file,
+                "object": rec.object,
+                "text": text,
+                "named": named,
+                "active": active,
+                "contact_fraction": fraction,
+                "held_while_moved": held_while_moved(gen, any_contact),
+                "mean_penetration_mm": float(depth.mean() * 1000),
+            }
+        )
     accuracy = {}
     counts = {}
     for hand in ("right", "left", "both"):

@@ -84,8 +84,16 @@ def run_sampling_benchmark(
                 torch.cuda.synchronize()
             t0 = time.perf_counter()
             with torch.no_grad():
-                sample(process, counted, (batch, frames, feature_dim), cond, sampler=sampler,
-                       steps=steps, generator=gen, device=device)  # fmt: skip
+                sample(
+                    process,
+                    counted,
+                    (batch, frames, feature_dim),
+                    cond,
+                    sampler=sampler,
+                    steps=steps,
+                    generator=gen,
+                    device=device,
+                )
             if device.startswith("cuda"):
                 torch.cuda.synchronize()
             seconds = time.perf_counter() - t0

@@ -56,10 +56,15 @@ def run_scene_benchmark(repeats: int = 3, seed: int = 0) -> list[tuple[str, floa
     rows.append(("voxels 48x48x24", _time(lambda: voxelize(dense.xyz), repeats), ""))
     prepare_scene_input(scene)  # loads the text encoder, caches the label embeddings
     rows.append(
-        ("prepare_scene_input (1,024 points)",
-         _time(lambda: prepare_scene_input(sample_scene(seed + 1 + int(time.time_ns() % 1000))), repeats),
-         "new scene each run, label texts cached"),
-    )  # fmt: skip
+        (
+            "prepare_scene_input (1,024 points)",
+            _time(
+                lambda: prepare_scene_input(sample_scene(seed + 1 + int(time.time_ns() % 1000))),
+                repeats,
+            ),
+            "new scene each run, label texts cached",
+        ),
+    )
     inputs = [prepare_scene_input(sample_scene(seed + i)) for i in range(8)]
     one, eight = collate_scene_inputs(inputs[:1]), collate_scene_inputs(inputs)
     for kind in ("pointnet", "fused"):

@@ -107,10 +107,12 @@ class PointNetSceneEncoder(SceneEncoder):
         self.token_dim = self.global_dim = c.token_dim
         self.sem = nn.Linear(c.semantic_dim, 32)
         self.mlp = nn.Sequential(
-            nn.Linear(3 + c.geom_dim + 32, c.hidden_dim), nn.ReLU(),
-            nn.Linear(c.hidden_dim, c.hidden_dim), nn.ReLU(),
+            nn.Linear(3 + c.geom_dim + 32, c.hidden_dim),
+            nn.ReLU(),
+            nn.Linear(c.hidden_dim, c.hidden_dim),
+            nn.ReLU(),
             nn.Linear(c.hidden_dim, c.token_dim),
-        )  # fmt: skip
+        )
         self.out = nn.LayerNorm(c.token_dim)
 
     def forward(self, batch: SceneBatch) -> SceneEncoding:
@@ -144,8 +146,9 @@ class _Block(nn.Module):
         self.attn = nn.MultiheadAttention(dim, heads, batch_first=True)
         self.ff = nn.Sequential(nn.Linear(dim, 2 * dim), nn.GELU(), nn.Linear(2 * dim, dim))
 
-    def forward(self, q: torch.Tensor, kv: torch.Tensor | None = None,
-                key_mask: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+    def forward(
+        self, q: torch.Tensor, kv: torch.Tensor | None = None, key_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
         y = self.ln_q(q)
         k = y if kv is None else self.ln_kv(kv)
         pad = None if key_mask is None else ~key_mask

@@ -189,10 +189,15 @@ def prepare_scene_input(
 def save_scene_input(path: str | Path, scene_input: SceneInput) -> Path:
     """Cache a SceneInput as .npz (atomic)."""
     atomic_save_npz(
-        path, xyz=scene_input.xyz, geom=scene_input.geom, label_emb=scene_input.label_emb,
-        voxels=np.packbits(scene_input.voxels.reshape(-1)), voxel_shape=np.array(scene_input.voxels.shape),
-        label=scene_input.label, label_names=np.array(scene_input.label_names, dtype=np.str_),
-    )  # fmt: skip
+        path,
+        xyz=scene_input.xyz,
+        geom=scene_input.geom,
+        label_emb=scene_input.label_emb,
+        voxels=np.packbits(scene_input.voxels.reshape(-1)),
+        voxel_shape=np.array(scene_input.voxels.shape),
+        label=scene_input.label,
+        label_names=np.array(scene_input.label_names, dtype=np.str_),
+    )
     return Path(path)
 
 
@@ -201,8 +206,14 @@ def load_scene_input(path: str | Path) -> SceneInput:
         with np.load(path, allow_pickle=False) as d:
             shape = tuple(int(v) for v in d["voxel_shape"])
             vox = np.unpackbits(d["voxels"])[: int(np.prod(shape))].reshape(shape).astype(bool)
-            return SceneInput(d["xyz"], d["geom"], d["label_emb"], vox, d["label"],
-                              [str(s) for s in d["label_names"]])  # fmt: skip
+            return SceneInput(
+                d["xyz"],
+                d["geom"],
+                d["label_emb"],
+                vox,
+                d["label"],
+                [str(s) for s in d["label_names"]],
+            )
     except (OSError, KeyError, ValueError) as exc:
         raise SceneError(
             f"{path} is not a scene-input cache ({exc}); delete it to rebuild"

@@ -144,8 +144,14 @@ def _union_sdf_numpy(parts: list[SceneBox], p: np.ndarray, chunk: int = 65536) -
     out = np.empty(len(flat))
     for i in range(0, len(flat), chunk):
         d = flat[None, i : i + chunk] - centre[:, None]  # (P, M, 3)
-        q = np.stack([np.abs(cos * d[..., 0] + sin * d[..., 1]),
-                      np.abs(-sin * d[..., 0] + cos * d[..., 1]), np.abs(d[..., 2])], -1)  # fmt: skip
+        q = np.stack(
+            [
+                np.abs(cos * d[..., 0] + sin * d[..., 1]),
+                np.abs(-sin * d[..., 0] + cos * d[..., 1]),
+                np.abs(d[..., 2]),
+            ],
+            -1,
+        )
         q -= half[:, None]
         sd = np.sqrt((np.maximum(q, 0.0) ** 2).sum(-1)) + np.minimum(q.max(-1), 0.0)
         out[i : i + chunk] = sd.min(0)
@@ -355,7 +361,7 @@ class Scene:
                         arrays["part_yaw"],
                         strict=True,
                     )
-                ],  # fmt: skip
+                ],
                 "goals": [
                     {
                         "name": str(n),
@@ -372,7 +378,7 @@ class Scene:
                         arrays["goal_half_size"],
                         strict=True,
                     )
-                ],  # fmt: skip
+                ],
             }
         except (KeyError, ValueError) as exc:
             raise SceneError(

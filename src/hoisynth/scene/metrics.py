@@ -44,8 +44,12 @@ class Penetration:
     collision: bool
 
 
-def penetration(vertices: np.ndarray, scene: Scene, threshold: float = COLLISION_DEPTH,
-                exclude: tuple[str, ...] = ()) -> Penetration:  # fmt: skip
+def penetration(
+    vertices: np.ndarray,
+    scene: Scene,
+    threshold: float = COLLISION_DEPTH,
+    exclude: tuple[str, ...] = (),
+) -> Penetration:
     """Penetration of vertices (T, V, 3) (or (V, 3), one frame) into the scene."""
     v = np.asarray(vertices, np.float64)
     if v.ndim == 2:
@@ -70,8 +74,9 @@ class GoalResult:
     fde_m: float | None = None
 
 
-def goal_reaching(final_position: np.ndarray, goal: GoalRegion,
-                  reference: np.ndarray | None = None) -> GoalResult:  # fmt: skip
+def goal_reaching(
+    final_position: np.ndarray, goal: GoalRegion, reference: np.ndarray | None = None
+) -> GoalResult:
     """Does the object's final base centre (3,) lie in the goal region?"""
     p = np.asarray(final_position, np.float64).reshape(3)
     fde = None if reference is None else float(np.linalg.norm(p - np.asarray(reference, float)))
@@ -174,8 +179,9 @@ def dataset_scene_report(
         if seq.hand_model not in hands:
             hands[seq.hand_model] = create(seq.hand_model, flat_hand_mean=True)
         goal = seq.labels.get("scene_goal")
-        row = sequence_scene_metrics(seq, scene, hands[seq.hand_model], goal,
-                                     frame_stride=frame_stride, obstacles=True)  # fmt: skip
+        row = sequence_scene_metrics(
+            seq, scene, hands[seq.hand_model], goal, frame_stride=frame_stride, obstacles=True
+        )
         row["scene_fallback"] = bool(seq.labels.get("scene_fallback", False))
         row["in_scene"] = "scene" in seq.metadata and len(scene.parts) > 1
         rows.append(row)

@@ -45,8 +45,13 @@ class SceneDiT(nn.Module):
             return scene
         return self.encoder(scene)
 
-    def forward(self, x: torch.Tensor, t: torch.Tensor, cond: Condition | None = None,
-                scene: SceneBatch | SceneEncoding | None = None) -> torch.Tensor:  # fmt: skip
+    def forward(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        cond: Condition | None = None,
+        scene: SceneBatch | SceneEncoding | None = None,
+    ) -> torch.Tensor:
         enc = self.encode(scene)
         context = None
         if enc is not None and (enc.tokens is not None or enc.vector is not None):

@@ -74,10 +74,18 @@ class CarryPlan:
     clearance: float
 
 
-def plan_carry(start: np.ndarray, goal: np.ndarray, local: np.ndarray, scene: Scene,
-               rng: np.random.Generator, margin: float = 0.02, step: float = 0.01,
-               rotation: Rotation | None = None, min_lift: float = 0.06,
-               max_height: float = 0.6) -> CarryPlan | None:  # fmt: skip
+def plan_carry(
+    start: np.ndarray,
+    goal: np.ndarray,
+    local: np.ndarray,
+    scene: Scene,
+    rng: np.random.Generator,
+    margin: float = 0.02,
+    step: float = 0.01,
+    rotation: Rotation | None = None,
+    min_lift: float = 0.06,
+    max_height: float = 0.6,
+) -> CarryPlan | None:
     """A lift - carry - lower path from ``start`` to ``goal`` (object base centres) clearing
     the scene by ``margin`` except within ``margin`` of its ends (see the module docstring)."""
     start, goal = np.asarray(start, float), np.asarray(goal, float)
@@ -105,8 +113,14 @@ def plan_carry(start: np.ndarray, goal: np.ndarray, local: np.ndarray, scene: Sc
     return None
 
 
-def choose_goal_point(goal: GoalRegion, local: np.ndarray, scene: Scene, rng: np.random.Generator,
-                      margin: float = 0.01, tries: int = 20) -> np.ndarray | None:  # fmt: skip
+def choose_goal_point(
+    goal: GoalRegion,
+    local: np.ndarray,
+    scene: Scene,
+    rng: np.random.Generator,
+    margin: float = 0.01,
+    tries: int = 20,
+) -> np.ndarray | None:
     """A point in the region (at its centre height) where the upright object clears every part
     but its support by ``margin`` and does not sink into the support; None when none does."""
     verts = np.asarray(local, float)

@@ -25,8 +25,9 @@ _EDGES = [
 ]
 
 
-def plot_scene(scene: Scene, path: str | Path, paths: list[np.ndarray] | None = None,
-               title: str | None = None) -> Path:  # fmt: skip
+def plot_scene(
+    scene: Scene, path: str | Path, paths: list[np.ndarray] | None = None, title: str | None = None
+) -> Path:
     """Write a 3D PNG of ``scene`` (and object base-centre paths (T, 3)) atomically."""
     import io
 

@@ -153,8 +153,18 @@ def read_gaussian_ply(path: str | Path, min_opacity: float = 0.05) -> ScenePoint
     props, count, fmt, offset = _ply_header(path)
     if fmt != "binary_little_endian":
         raise SceneError(f"{path.name} is a {fmt} .ply; 3DGS files are binary_little_endian")
-    types = {"float": "<f4", "float32": "<f4", "double": "<f8", "uchar": "u1", "uint8": "u1",
-             "int": "<i4", "int32": "<i4", "uint": "<u4", "short": "<i2", "ushort": "<u2"}  # fmt: skip
+    types = {
+        "float": "<f4",
+        "float32": "<f4",
+        "double": "<f8",
+        "uchar": "u1",
+        "uint8": "u1",
+        "int": "<i4",
+        "int32": "<i4",
+        "uint": "<u4",
+        "short": "<i2",
+        "ushort": "<u2",
+    }
     try:
         dtype = np.dtype([(name, types[t]) for name, t in props])
     except KeyError as exc:
@@ -178,15 +188,23 @@ def read_gaussian_ply(path: str | Path, min_opacity: float = 0.05) -> ScenePoint
     if not keep.any():
         raise SceneError(f"{path.name}: no splat has opacity >= {min_opacity}; lower min_opacity")
     pts = ScenePoints(
-        xyz[keep], np.zeros(int(keep.sum())), [UNLABELLED],
-        colors=colors[keep], opacity=opacity[keep],
-    )  # fmt: skip
+        xyz[keep],
+        np.zeros(int(keep.sum())),
+        [UNLABELLED],
+        colors=colors[keep],
+        opacity=opacity[keep],
+    )
     pts.normals = estimate_normals(pts.xyz)
     return pts
 
 
-def write_gaussian_ply(path: str | Path, xyz: np.ndarray, colors: np.ndarray, opacity: np.ndarray,
-                       scales: np.ndarray | None = None) -> Path:  # fmt: skip
+def write_gaussian_ply(
+    path: str | Path,
+    xyz: np.ndarray,
+    colors: np.ndarray,
+    opacity: np.ndarray,
+    scales: np.ndarray | None = None,
+) -> Path:
     """Write a minimal 3DGS .ply (degree-0 colours, unit quaternions) atomically."""
     from hoisynth._io import atomic_write_bytes
 
@@ -195,8 +213,25 @@ def write_gaussian_ply(path: str | Path, xyz: np.ndarray, colors: np.ndarray, op
     scales = (
         np.full((n, 3), 0.005, np.float32) if scales is None else np.asarray(scales, np.float32)
     )
-    fields = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
-              "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]  # fmt: skip
+    fields = [
+        "x",
+        "y",
+        "z",
+        "nx",
+        "ny",
+        "nz",
+        "f_dc_0",
+        "f_dc_1",
+        "f_dc_2",
+        "opacity",
+        "scale_0",
+        "scale_1",
+        "scale_2",
+        "rot_0",
+        "rot_1",
+        "rot_2",
+        "rot_3",
+    ]
     arr = np.zeros(n, dtype=[(f, "<f4") for f in fields])
     for i, k in enumerate("xyz"):
         arr[k] = xyz[:, i]
@@ -269,10 +304,12 @@ def read_point_file(path: str | Path, n_surface: int = 20000, seed: int = 0) -> 
             names = [str(s) for s in data["label_names"]] if "label_names" in keys else [UNLABELLED]
             label = data["labels"] if "labels" in keys else np.zeros(len(data["points"]))
             pts = ScenePoints(
-                data["points"], label, names,
+                data["points"],
+                label,
+                names,
                 normals=data["normals"] if "normals" in keys else None,
                 colors=data["colors"] if "colors" in keys else None,
-            )  # fmt: skip
+            )
         if pts.normals is None:
             pts.normals = estimate_normals(pts.xyz)
         return pts

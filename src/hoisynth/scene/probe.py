@@ -81,10 +81,21 @@ def run_goal_probe(
     for kind in kinds:
         torch.manual_seed(seed)
         model = SceneDiT(
-            DiTConfig(feature_dim=3, text_dim=enc_text.dim, object_dim=0, dim=64, ff_dim=128,
-                      num_layers=2, num_heads=4, dropout=0.0, time_freq_dim=64),
-            build_scene_encoder(kind, hidden_dim=64, token_dim=64, num_tokens=16, patch=(16, 16, 8)),
-        )  # fmt: skip
+            DiTConfig(
+                feature_dim=3,
+                text_dim=enc_text.dim,
+                object_dim=0,
+                dim=64,
+                ff_dim=128,
+                num_layers=2,
+                num_heads=4,
+                dropout=0.0,
+                time_freq_dim=64,
+            ),
+            build_scene_encoder(
+                kind, hidden_dim=64, token_dim=64, num_tokens=16, patch=(16, 16, 8)
+            ),
+        )
         opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=0.01)
         gen = torch.Generator().manual_seed(seed)
         t0 = time.perf_counter()
@@ -109,14 +120,22 @@ def run_goal_probe(
             noise = torch.randn(n, 1, 3, generator=torch.Generator().manual_seed(seed + 7))
             pred = model(noise, torch.zeros(n), cond, te[0])[:, 0].numpy()
         dist = np.array([g.distance(p) for p, (_, g) in zip(pred, test, strict=True)])
-        rows.append({"encoder": kind, "fde_m": float(dist.mean()), "success": float((dist < 0.03).mean()),
-                     "params": sum(p.numel() for p in model.encoder.parameters()),
-                     "train_seconds": seconds})  # fmt: skip
+        rows.append(
+            {
+                "encoder": kind,
+                "fde_m": float(dist.mean()),
+                "success": float((dist < 0.03).mean()),
+                "params": sum(p.numel() for p in model.encoder.parameters()),
+                "train_seconds": seconds,
+            }
+        )
     return rows
 
 
 def format_probe(rows: list[dict]) -> str:
     lines = ["encoder   FDE (m)  success (<3 cm)  encoder params  train s"]
-    lines += [f"{r['encoder']:<9} {r['fde_m']:7.3f}  {r['success']:15.2f}  {r['params']:14d}  {r['train_seconds']:7.1f}"
-              for r in rows]  # fmt: skip
+    lines += [
+        f"{r['encoder']:<9} {r['fde_m']:7.3f}  {r['success']:15.2f}  {r['params']:14d}  {r['train_seconds']:7.1f}"
+        for r in rows
+    ]
     return "\n".join(lines)

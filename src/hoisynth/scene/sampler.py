@@ -120,10 +120,13 @@ def sample_scene(
         y = float(rng.uniform(lo_y, hi_y))
         if np.hypot(x - OBJECT_START[0], y - OBJECT_START[1]) < cfg.keep_out_radius + r_xy:
             continue
-        box = SceneBox(f"{colours[len(boxes)]} box", (x, y, half[2]), half, yaw,
-                       name=f"box_{len(boxes)}")  # fmt: skip
-        if any(np.hypot(*(box.center[:2] - b.center[:2])) < r_xy + np.hypot(*b.half_size[:2]) + 0.05
-               for b in boxes):  # fmt: skip
+        box = SceneBox(
+            f"{colours[len(boxes)]} box", (x, y, half[2]), half, yaw, name=f"box_{len(boxes)}"
+        )
+        if any(
+            np.hypot(*(box.center[:2] - b.center[:2])) < r_xy + np.hypot(*b.half_size[:2]) + 0.05
+            for b in boxes
+        ):
             continue
         boxes.append(box)
     parts.extend(boxes)

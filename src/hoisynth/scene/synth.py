@@ -93,8 +93,12 @@ def plan_goal_choreography(
     track = PoseTrack().add(0.0, start, ident).hold(t)
     _, up, over, near, end = carry.waypoints
     reach = float(np.linalg.norm((over - up)[:2]))
-    for point, dt in ((up, rng.uniform(0.6, 0.9)), (over, 0.6 + 1.4 * reach + rng.uniform(0, 0.2)),
-                      (near, rng.uniform(0.5, 0.8)), (end, rng.uniform(0.35, 0.55))):  # fmt: skip
+    for point, dt in (
+        (up, rng.uniform(0.6, 0.9)),
+        (over, 0.6 + 1.4 * reach + rng.uniform(0, 0.2)),
+        (near, rng.uniform(0.5, 0.8)),
+        (end, rng.uniform(0.35, 0.55)),
+    ):
         t += float(dt)
         track.add(t, point, ident)
     t += float(rng.uniform(0.1, 0.3))
@@ -103,11 +107,15 @@ def plan_goal_choreography(
     duration = t + float(rng.uniform(0.8, 1.1))
     track.hold(duration)
     return Choreography(
-        action="lift_place", active_hands=active_hands, object_track=track,
-        holds=[HoldInterval(h, grasp_time, t) for h in holders], grasp_time=grasp_time,
-        duration=duration, steps=[StepLabel("lift", active_hands), StepLabel("place", active_hands, "table")],
+        action="lift_place",
+        active_hands=active_hands,
+        object_track=track,
+        holds=[HoldInterval(h, grasp_time, t) for h in holders],
+        grasp_time=grasp_time,
+        duration=duration,
+        steps=[StepLabel("lift", active_hands), StepLabel("place", active_hands, "table")],
         details={"target": goal.name, "carry_height": f"{carry.height:.3f}"},
-    )  # fmt: skip
+    )
 
 
 def _display_name(obj: ProceduralObject) -> str:

@@ -32,8 +32,9 @@ _HANDS = {
 }
 
 
-def goal_texts(object_display: str, hands: str, phrase: str, rng: np.random.Generator,
-               n: int = 3) -> dict[str, list[str]]:  # fmt: skip
+def goal_texts(
+    object_display: str, hands: str, phrase: str, rng: np.random.Generator, n: int = 3
+) -> dict[str, list[str]]:
     """Up to ``n`` captions per level for putting ``object_display`` at ``phrase``."""
     out: dict[str, list[str]] = {}
     for level, templates in (("simple", SIMPLE), ("detailed", DETAILED), ("grasp", GRASP)):

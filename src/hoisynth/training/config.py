@@ -665,7 +665,7 @@ PRESETS["bench-diffh2o-grasp"] = _preset(
     {"stage": "grasp", "num_frames": 50, **_BENCH_DATA, "feature_dim": 108},
     backbone_overrides=dict(_BENCH_UNET),
     **_BENCH_OPT,
-)  # fmt: skip
+)
 PRESETS["bench-diffh2o-interaction"] = _preset(
     "bench-diffh2o-interaction",
     "unet1d-tiny",
@@ -674,7 +674,7 @@ PRESETS["bench-diffh2o-interaction"] = _preset(
     {"stage": "full", "num_frames": 200, **_BENCH_DATA},
     backbone_overrides=dict(_BENCH_UNET),
     **_BENCH_OPT,
-)  # fmt: skip
+)
 PRESETS["bench-flowhoi-grasp"] = _preset(
     "bench-flowhoi-grasp",
     "dit-tiny",
@@ -701,10 +701,9 @@ PRESETS["bench-single-stage"] = _preset(
     "diffusion",
     dict(_BENCH_DIFF, prediction="x0"),
     {"stage": "full", "num_frames": 200, **_BENCH_DATA},
-    backbone_overrides={"dim": 192, "ff_dim": 384, "num_layers": 4, "num_heads": 4,
-                        "dropout": 0.0},
+    backbone_overrides={"dim": 192, "ff_dim": 384, "num_layers": 4, "num_heads": 4, "dropout": 0.0},
     **dict(_BENCH_OPT, max_steps=2 * BENCH_STEPS),
-)  # fmt: skip
+)
 
 #: Two-stage presets: ``hoisynth train --preset NAME`` trains both stages into OUT/grasp and
 #: OUT/full and writes OUT/bps.npz, a folder that ``HOIPipeline.from_pretrained`` loads.

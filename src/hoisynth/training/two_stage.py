@@ -55,8 +55,13 @@ def train_two_stage(
 
     full_config = json.loads((resolve_checkpoint(out / "full") / "config.json").read_text())
     hand = full_config["train_config"]["data"].get("hand_model") or "openhand"
-    meta = {"preset": preset, "stages": stage_presets, "data": str(data), "single_stage": single,
-            "hand_model": hand}  # fmt: skip
+    meta = {
+        "preset": preset,
+        "stages": stage_presets,
+        "data": str(data),
+        "single_stage": single,
+        "hand_model": hand,
+    }
     try:  # each action's usual duration, the default length of a prompt naming it
         meta["lengths_by_action"] = action_lengths(data)
     except HoisynthError:  # a data source without index.json: the overall medians apply

@@ -338,10 +338,18 @@ def plot_distribution(
             lo, hi = lo - 0.5, hi + 0.5
         edges = np.linspace(lo, hi, max(1, int(bins)) + 1)
         for k, (name, arr) in enumerate(data.items()):
-            ax.hist(arr, bins=edges, density=True, histtype="stepfilled", alpha=0.25,
-                    color=f"C{k % 10}")  # fmt: skip
-            ax.hist(arr, bins=edges, density=True, histtype="step", linewidth=1.5,
-                    color=f"C{k % 10}", label=f"{name} (n={arr.size})")  # fmt: skip
+            ax.hist(
+                arr, bins=edges, density=True, histtype="stepfilled", alpha=0.25, color=f"C{k % 10}"
+            )
+            ax.hist(
+                arr,
+                bins=edges,
+                density=True,
+                histtype="step",
+                linewidth=1.5,
+                color=f"C{k % 10}",
+                label=f"{name} (n={arr.size})",
+            )
         ax.set_xlabel(xlabel)
         ax.set_ylabel("density")
         ax.legend(loc="best", fontsize=9)

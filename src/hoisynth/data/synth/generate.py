@@ -368,9 +368,12 @@ def compose_sequence(
     size, family = obj.size_name, obj.family.replace("_", " ")
     display = f"{size} {family}" if size != "medium" else family
     text_labels = TextLabels(
-        object_name=display, action=spec.action, plan=plan.steps, hands=spec.active_hands,
+        object_name=display,
+        action=spec.action,
+        plan=plan.steps,
+        hands=spec.active_hands,
         object_family=obj.family,
-    )  # fmt: skip
+    )
     texts = generate_texts(text_labels, rng, n=config.texts_per_level)
     labels = {
         "action": spec.action,
@@ -397,9 +400,13 @@ def compose_sequence(
         hand_model=kin.hand.name,
         texts=texts,
         labels=labels,
-        metadata={"generator": "hoisynth.synth", "generator_version": GENERATOR_VERSION,
-                  "seed": int(spec.seed), "split": spec.split},
-    )  # fmt: skip
+        metadata={
+            "generator": "hoisynth.synth",
+            "generator_version": GENERATOR_VERSION,
+            "seed": int(spec.seed),
+            "split": spec.split,
+        },
+    )
 
 
 # ---------------------------------------------------------------------------- the dataset
@@ -591,14 +598,26 @@ def generate_dataset(
         mapper = pool.imap if pool is not None else map
         grasps = load_grasps(config.grasps_from, names) if config.grasps_from else {}
         todo = [] if config.grasps_from else names
-        for og in tqdm(mapper(_worker_grasps, todo), total=len(todo), desc="grasps",
-                       unit="obj", disable=not progress):  # fmt: skip
+        for og in tqdm(
+            mapper(_worker_grasps, todo),
+            total=len(todo),
+            desc="grasps",
+            unit="obj",
+            disable=not progress,
+        ):
             grasps[og.name] = og
         jobs = [
             (s, grasps[s.object_name], str(out / s.split / f"{s.index:06d}.npz")) for s in specs
         ]
-        records = list(tqdm(mapper(_worker_sequence, jobs), total=len(jobs), desc="sequences",
-                            unit="seq", disable=not progress))  # fmt: skip
+        records = list(
+            tqdm(
+                mapper(_worker_sequence, jobs),
+                total=len(jobs),
+                desc="sequences",
+                unit="seq",
+                disable=not progress,
+            )
+        )
     finally:
         if pool is not None:
             pool.close()
