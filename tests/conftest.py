@@ -51,8 +51,14 @@ def tiny_model(tiny_dataset, tmp_path_factory):
 
     out = tmp_path_factory.mktemp("model") / "tiny"
     overrides = [
-        "max_steps=40", "batch_size=4", "progress=false", "ckpt_every=40", "warmup_steps=5",
-        "backbone_overrides.dim=32", "backbone_overrides.ff_dim=64",
-        "backbone_overrides.num_layers=1", "ema_decay=0.9",
-    ]  # fmt: skip
+        "max_steps=40",
+        "batch_size=4",
+        "progress=false",
+        "ckpt_every=40",
+        "warmup_steps=5",
+        "backbone_overrides.dim=32",
+        "backbone_overrides.ff_dim=64",
+        "backbone_overrides.num_layers=1",
+        "ema_decay=0.9",
+    ]
     return train_two_stage("default", tiny_dataset, out, overrides)

@@ -142,8 +142,9 @@ def test_repeat_metric_and_feature_metrics():
     labels = rng.integers(0, 4, size=200)
     logits = np.eye(4)[labels] * 5.0
     logits[:50] = np.eye(4)[(labels[:50] + 1) % 4]  # the first 50 are wrong
-    out = feature_metrics(gen, logits, labels, ref, repetitions=4, seed=0, kid_subsets=5,
-                          kid_subset_size=100)  # fmt: skip
+    out = feature_metrics(
+        gen, logits, labels, ref, repetitions=4, seed=0, kid_subsets=5, kid_subset_size=100
+    )
     assert isinstance(out, FeatureMetrics)
     assert out.ar.mean == pytest.approx(0.75) and out.ar.std == 0.0
     assert out.fid.mean == pytest.approx(fid(gen, ref)) and out.fid.std == 0.0
@@ -151,8 +152,9 @@ def test_repeat_metric_and_feature_metrics():
     assert out.mm.mean == pytest.approx(2 * np.sqrt(3), rel=0.25)
     flat = out.as_dict()
     assert flat["ar"] == out.ar.mean and flat["kid_std"] == out.kid.std and flat["repetitions"] == 4
-    again = feature_metrics(gen, logits, labels, ref, repetitions=4, seed=0, kid_subsets=5,
-                            kid_subset_size=100)  # fmt: skip
+    again = feature_metrics(
+        gen, logits, labels, ref, repetitions=4, seed=0, kid_subsets=5, kid_subset_size=100
+    )
     assert again == out
 
 

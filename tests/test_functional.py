@@ -186,8 +186,11 @@ def test_pour_tilt(hand):
     t = 20
     orient = np.zeros((t, 3))
     orient[:, 1] = np.linspace(0, np.deg2rad(100), t)  # tilt about y up to 100 degrees
-    seq = box_sequence(np.zeros((t, 3)) + [0, 0, 0.2], {"right": still_hand(t, [0.4, 0, 0.1])},
-                       "She tilts the box as if pouring from it.")  # fmt: skip
+    seq = box_sequence(
+        np.zeros((t, 3)) + [0, 0, 0.2],
+        {"right": still_hand(t, [0.4, 0, 0.1])},
+        "She tilts the box as if pouring from it.",
+    )
     seq.object_orient = orient.astype(np.float32)
     v = functional_metrics(seq, hand).values()
     assert v["pour_tilt_deg"] == pytest.approx(100.0, abs=0.01)

@@ -290,8 +290,11 @@ def test_prepare_writes_ids_texts_and_labels(prepared: Path, ann: GrabAnnotation
 def test_prepare_index_and_splits(prepared: Path) -> None:
     index = DatasetIndex.read(prepared)
     assert (index.source, index.hand_model, index.fps, index.split_scheme) == (
-        "grab", "mano", 30.0, "objects"
-    )  # fmt: skip
+        "grab",
+        "mano",
+        30.0,
+        "objects",
+    )
     rec = {r.file: r for r in index.sequences}["M000001.npz"]
     assert rec.to_dict() == {
         "file": "M000001.npz",
@@ -308,8 +311,11 @@ def test_prepare_index_and_splits(prepared: Path) -> None:
         "splits": {"objects": "train", "subjects": "train"},
     }
     assert {r.file for r in index.records("test")} == {
-        "000075.npz", "M000075.npz", "000746.npz", "M000746.npz"
-    }  # fmt: skip
+        "000075.npz",
+        "M000075.npz",
+        "000746.npz",
+        "M000746.npz",
+    }
     raw = json.loads((prepared / "index.json").read_text())
     assert raw["format"] == "hoisynth-dataset-index" and len(raw["sequences"]) == 8
     splits = json.loads((prepared / "splits.json").read_text())

@@ -114,8 +114,10 @@ def _reference_skin(data: HandModelData, pose: np.ndarray, betas: np.ndarray) ->
 def test_skin_matches_reference_loop(right_data: HandModelData) -> None:
     rng = np.random.default_rng(1)
     pose, betas = rng.normal(size=48) * 0.7, rng.normal(size=10)
-    t = {k: torch.from_numpy(np.asarray(getattr(right_data, k), dtype=np.float64)) for k in (
-        "v_template", "shapedirs", "posedirs", "j_regressor", "skin_weights")}  # fmt: skip
+    t = {
+        k: torch.from_numpy(np.asarray(getattr(right_data, k), dtype=np.float64))
+        for k in ("v_template", "shapedirs", "posedirs", "j_regressor", "skin_weights")
+    }
     res = skin(
         torch.from_numpy(pose).reshape(1, 16, 3),
         torch.from_numpy(betas)[None],
@@ -138,9 +140,16 @@ def test_pose_corrective_entry_order() -> None:
     pose[0, 2] = torch.tensor([0.3, -0.2, 0.5], dtype=F64)
     w = torch.zeros(1, 16, dtype=F64)
     w[0, 0] = 1.0  # attached to the unrotated root, so only the corrective moves it
-    res = skin(pose, torch.zeros(1, 1, dtype=F64), torch.zeros(1, 3, dtype=F64),
-               torch.zeros(1, 3, 1, dtype=F64), posedirs, torch.zeros(16, 1, dtype=F64), w,
-               MANO_PARENTS)  # fmt: skip
+    res = skin(
+        pose,
+        torch.zeros(1, 1, dtype=F64),
+        torch.zeros(1, 3, dtype=F64),
+        torch.zeros(1, 3, 1, dtype=F64),
+        posedirs,
+        torch.zeros(16, 1, dtype=F64),
+        w,
+        MANO_PARENTS,
+    )
     r = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
     torch.testing.assert_close(res.vertices[0, 0], torch.tensor([0, 0, r[0, 1]], dtype=F64))
 
@@ -308,8 +317,9 @@ def test_mirror_model_data_is_an_outward_involution(right_data: HandModelData) -
     assert left.side == "left"
     mesh = trimesh.Trimesh(left.v_template, left.faces, process=False)
     assert mesh.is_watertight and mesh.volume > 0
-    np.testing.assert_allclose(mesh.volume, trimesh.Trimesh(right_data.v_template,
-                               right_data.faces, process=False).volume)  # fmt: skip
+    np.testing.assert_allclose(
+        mesh.volume, trimesh.Trimesh(right_data.v_template, right_data.faces, process=False).volume
+    )
     back = mirror_model_data(left)
     for key in ("v_template", "faces", "shapedirs", "posedirs", "pca_components", "joint_limits"):
         np.testing.assert_array_equal(getattr(back, key), getattr(right_data, key))

@@ -200,11 +200,22 @@ def test_narrow_velocity_model_keeps_noise_it_cannot_reach():
 def test_process_and_backbone_learn_hoi_windows(wrist_windows, tmp_path, backbone, process_name):
     kind, settings, sampler, steps = PROCESSES[process_name]
     cfg = TrainConfig(
-        backbone=backbone, process=kind, process_settings=settings, batch_size=24,
-        max_steps=EXTRA_STEPS.get((backbone, process_name), STEPS[backbone]), lr=LR[backbone],
-        warmup_steps=10, ema_decay=0.0, cond_drop_prob=0.0, progress=False, device="cpu",
-        ckpt_every=10_000, log_every=50, tensorboard=False, seed=0,
-    )  # fmt: skip
+        backbone=backbone,
+        process=kind,
+        process_settings=settings,
+        batch_size=24,
+        max_steps=EXTRA_STEPS.get((backbone, process_name), STEPS[backbone]),
+        lr=LR[backbone],
+        warmup_steps=10,
+        ema_decay=0.0,
+        cond_drop_prob=0.0,
+        progress=False,
+        device="cpu",
+        ckpt_every=10_000,
+        log_every=50,
+        tensorboard=False,
+        seed=0,
+    )
     cfg.data.stage, cfg.data.num_frames = "grasp", WINDOW
     trainer = Trainer(cfg, wrist_windows, out_dir=tmp_path / "run")
     untrained = copy.deepcopy(trainer.net)  # the very weights training starts from

@@ -170,8 +170,13 @@ def test_missing_files_name_the_fix(tmp_path: Path, monkeypatch: pytest.MonkeyPa
         MANOModel.from_dir(tmp_path)
     msg = str(info.value)
     assert isinstance(info.value, HoisynthError) and "\n" not in msg
-    for part in ("MANO_LEFT.pkl", str(tmp_path), "https://mano.is.tue.mpg.de", "--mano-dir",
-                 MANO_DIR_ENV):  # fmt: skip
+    for part in (
+        "MANO_LEFT.pkl",
+        str(tmp_path),
+        "https://mano.is.tue.mpg.de",
+        "--mano-dir",
+        MANO_DIR_ENV,
+    ):
         assert part in msg
     # The environment variable and the official download's models/ subfolder both work.
     write_fake_mano_dir(tmp_path / "mano_v1_2" / "models")
@@ -185,8 +190,11 @@ def test_mano_posing_keeps_bone_lengths(mano: MANOModel) -> None:
     gen = torch.Generator().manual_seed(0)
     betas = torch.randn(5, 10, generator=gen, dtype=F64)
     rest = mano.rest_joints("right", betas)
-    out = mano(torch.randn(5, 3, generator=gen, dtype=F64), torch.randn(5, 45, generator=gen,
-               dtype=F64), betas=betas)  # fmt: skip
+    out = mano(
+        torch.randn(5, 3, generator=gen, dtype=F64),
+        torch.randn(5, 45, generator=gen, dtype=F64),
+        betas=betas,
+    )
     child = torch.arange(1, 16)
     parent = torch.tensor(MANO_PARENTS[1:])
     bone = lambda j: (j[:, child] - j[:, parent]).norm(dim=-1)  # noqa: E731
@@ -196,8 +204,9 @@ def test_mano_posing_keeps_bone_lengths(mano: MANOModel) -> None:
 
 
 def test_left_shapedirs_copied_from_right_are_fixed(tmp_path: Path) -> None:
-    bugged = MANOModel.from_dir(write_fake_mano_dir(tmp_path, seed=2, copy_right_shapedirs=True),
-                                dtype=F64)  # fmt: skip
+    bugged = MANOModel.from_dir(
+        write_fake_mano_dir(tmp_path, seed=2, copy_right_shapedirs=True), dtype=F64
+    )
     assert bugged.model_data("left").extra.get("shapedirs_x_fixed") == "true"
     gen = torch.Generator().manual_seed(1)
     go = torch.randn(2, 3, generator=gen, dtype=F64)

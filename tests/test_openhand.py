@@ -177,8 +177,9 @@ def test_bad_side_and_pose_names_raise():
 
 
 def test_build_is_deterministic_on_a_coarse_grid():
-    cfg = BuildConfig(mesh=MeshConfig(voxel=0.003, target_faces=1500, smooth_iterations=2),
-                      pca_samples=300)  # fmt: skip
+    cfg = BuildConfig(
+        mesh=MeshConfig(voxel=0.003, target_faces=1500, smooth_iterations=2), pca_samples=300
+    )
     a = build_arrays(cfg)
     b = build_arrays(cfg)
     assert a.keys() == b.keys()

@@ -59,8 +59,9 @@ def test_loss_curves_from_csv_with_gaps(tmp_path):
 
 
 def test_loss_curves_from_dict_and_bad_inputs(tmp_path):
-    fig = plots.plot_loss_curves({"a": [3.0, 2.0, 1.5], "b": ([0, 2, 4], [1.0, 0.5, 0.2])},
-                                 tmp_path / "d.png")  # fmt: skip
+    fig = plots.plot_loss_curves(
+        {"a": [3.0, 2.0, 1.5], "b": ([0, 2, 4], [1.0, 0.5, 0.2])}, tmp_path / "d.png"
+    )
     ax = fig.axes[0]
     assert ax.get_yscale() == "linear"
     assert np.allclose(ax.lines[0].get_xdata(), [0, 1, 2])

@@ -33,16 +33,32 @@ from hoisynth.hands.openhand import OpenHand
 
 #: Small and fast; 10 fps halves the frames of the 20 fps synthetic data.
 SMALL = RecognizerConfig(
-    hidden=32, layers=1, embed_dim=16, dropout=0.0, fps=10.0, epochs=40, lr=3e-3,
-    batch_size=8, val_fraction=0.0, seed=0,
-)  # fmt: skip
+    hidden=32,
+    layers=1,
+    embed_dim=16,
+    dropout=0.0,
+    fps=10.0,
+    epochs=40,
+    lr=3e-3,
+    batch_size=8,
+    val_fraction=0.0,
+    seed=0,
+)
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     """32 training + 8 test sequences of all 8 actions (two objects, cheap grasps)."""
-    cfg = SynthConfig(num_train=32, num_test=8, seed=3, workers=1, objects=TINY_OBJECTS,
-                      grasp_steps=20, grasp_candidates=1, texts_per_level=1)  # fmt: skip
+    cfg = SynthConfig(
+        num_train=32,
+        num_test=8,
+        seed=3,
+        workers=1,
+        objects=TINY_OBJECTS,
+        grasp_steps=20,
+        grasp_candidates=1,
+        texts_per_level=1,
+    )
     return generate_dataset(tmp_path_factory.mktemp("rec") / "ds", cfg, progress=False)
 
 
@@ -77,8 +93,9 @@ def test_features_layout_and_invariance(dataset, hand):
     origin = seq.object_transl[0]
     for k, side in enumerate(("right", "left")):
         expected = joints[side].joints.numpy() - origin
-        np.testing.assert_allclose(f[:, 63 * k : 63 * (k + 1)].reshape(t, 21, 3), expected,
-                                   atol=1e-6)  # fmt: skip
+        np.testing.assert_allclose(
+            f[:, 63 * k : 63 * (k + 1)].reshape(t, 21, 3), expected, atol=1e-6
+        )
 
     g = recognition_features(seq, hand, "hands_object")
     assert g.shape == (t, 135)
@@ -131,8 +148,9 @@ def test_determinism(dataset, tmp_path):
     cfg = RecognizerConfig(**{**SMALL.__dict__, "epochs": 2, "val_fraction": 0.2})
     a = train_recognizer(dataset, tmp_path / "a", cfg, progress=False)
     b = train_recognizer(dataset, tmp_path / "b", cfg, progress=False)
-    c = train_recognizer(dataset, tmp_path / "c", RecognizerConfig(**{**cfg.__dict__, "seed": 1}),
-                         progress=False)  # fmt: skip
+    c = train_recognizer(
+        dataset, tmp_path / "c", RecognizerConfig(**{**cfg.__dict__, "seed": 1}), progress=False
+    )
     sa, sb, sc = (r.model.state_dict() for r in (a, b, c))
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert not all(torch.equal(sa[k], sc[k]) for k in sa)

@@ -13,8 +13,13 @@ def _bg_mask(img, bg=(255, 255, 255)):
 def test_sphere_is_disc_of_predicted_area():
     r, dist, w, h, fov = 0.5, 4.0, 400, 300, 30.0
     s = trimesh.creation.icosphere(subdivisions=4, radius=r)
-    img = render_meshes([(s.vertices, s.faces, (0.2, 0.4, 0.8))], width=w, height=h, fov_deg=fov,
-                        camera_distance=dist)  # fmt: skip
+    img = render_meshes(
+        [(s.vertices, s.faces, (0.2, 0.4, 0.8))],
+        width=w,
+        height=h,
+        fov_deg=fov,
+        camera_distance=dist,
+    )
     covered = (~_bg_mask(img)).sum()
     focal = 0.5 * min(w, h) / np.tan(np.deg2rad(fov) / 2)
     # silhouette of a sphere seen from distance d: a circle of radius f r / sqrt(d^2 - r^2)
@@ -56,8 +61,9 @@ def test_hand_sized_mesh_renders_and_png_roundtrip(tmp_path):
     import imageio.v3 as iio
 
     s = trimesh.creation.icosphere(subdivisions=4)  # 5120 faces
-    img = render_meshes([(s.vertices, s.faces, (0.8, 0.6, 0.5))], width=640, height=480,
-                        view=(30.0, 20.0))  # fmt: skip
+    img = render_meshes(
+        [(s.vertices, s.faces, (0.8, 0.6, 0.5))], width=640, height=480, view=(30.0, 20.0)
+    )
     assert img.shape == (480, 640, 3) and (img != img[0, 0]).any()  # the sphere is drawn
     path = tmp_path / "out" / "x.png"
     save_png(img, path)

@@ -100,8 +100,10 @@ def test_bad_scene_files_give_one_line_errors(tmp_path):
     with pytest.raises(HoisynthError, match="half_size"):
         SceneBox("box", (0, 0, 0), (0.1, 0.0, 0.1))
     with pytest.raises(HoisynthError, match="not a part"):
-        Scene([SceneBox("table", (0, 0, -0.02), (0.5, 0.5, 0.02))],
-              [GoalRegion("g", "there", (0, 0, 0), (0.1, 0.1, 0.0), support="shelf")])  # fmt: skip
+        Scene(
+            [SceneBox("table", (0, 0, -0.02), (0.5, 0.5, 0.02))],
+            [GoalRegion("g", "there", (0, 0, 0), (0.1, 0.1, 0.0), support="shelf")],
+        )
     with pytest.raises(HoisynthError, match=r"\.json or \.npz"):
         _one_box_scene().save(tmp_path / "scene.txt")
 

@@ -54,9 +54,14 @@ def _cube_sequence(z: np.ndarray) -> HOISequence:
     faces = np.array([[0, 1, 2]])
     t = len(z)
     return HOISequence(
-        fps=10.0, object_name="cube", object_transl=np.stack([np.full(t, 0.3), np.zeros(t), z], 1),
-        object_orient=np.zeros((t, 3)), hands={"right": HandTrack.absent(t)}, object_vertices=verts, object_faces=faces,
-    )  # fmt: skip
+        fps=10.0,
+        object_name="cube",
+        object_transl=np.stack([np.full(t, 0.3), np.zeros(t), z], 1),
+        object_orient=np.zeros((t, 3)),
+        hands={"right": HandTrack.absent(t)},
+        object_vertices=verts,
+        object_faces=faces,
+    )
 
 
 def test_sequence_metrics_on_an_object_sinking_into_the_table():

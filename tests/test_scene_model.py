@@ -18,8 +18,16 @@ from hoisynth.scene.model import SceneDiT
 
 # CPU-test sizes: 24x24x12 voxel patches (8 instead of 216 ViT tokens), 64 scene points.
 STEPS = 60
-SMALL = {"hidden_dim": 32, "token_dim": 32, "num_tokens": 8, "num_heads": 4, "vit_layers": 1,
-         "fourier_bands": 4, "fourier_dim": 16, "patch": (24, 24, 12)}  # fmt: skip
+SMALL = {
+    "hidden_dim": 32,
+    "token_dim": 32,
+    "num_tokens": 8,
+    "num_heads": 4,
+    "vit_layers": 1,
+    "fourier_bands": 4,
+    "fourier_dim": 16,
+    "patch": (24, 24, 12),
+}
 
 
 class _HashText:
@@ -38,8 +46,17 @@ TEXT = _HashText()
 
 
 def _tiny_dit(feature_dim: int = 3) -> DiTConfig:
-    return DiTConfig(feature_dim=feature_dim, text_dim=0, object_dim=0, dim=32, ff_dim=64,
-                     num_layers=1, num_heads=4, dropout=0.0, time_freq_dim=32)  # fmt: skip
+    return DiTConfig(
+        feature_dim=feature_dim,
+        text_dim=0,
+        object_dim=0,
+        dim=32,
+        ff_dim=64,
+        num_layers=1,
+        num_heads=4,
+        dropout=0.0,
+        time_freq_dim=32,
+    )
 
 
 def test_shipped_checkpoint_keys_are_unchanged_and_scene_streams_are_optional():
@@ -52,15 +69,21 @@ def test_shipped_checkpoint_keys_are_unchanged_and_scene_streams_are_optional():
     assert isinstance(net, DiT) and net.config.scene_dim == 0 and net.scene_vector is None
     assert set(net.state_dict()) == set(load_file(f"{folder}/ema.safetensors"))
     with pytest.raises(HoisynthError, match="scene_dim=0"):
-        net(torch.zeros(1, 4, net.config.feature_dim), torch.zeros(1), None,
-            ContextTokens(None, vector=torch.zeros(1, 8)))  # fmt: skip
+        net(
+            torch.zeros(1, 4, net.config.feature_dim),
+            torch.zeros(1),
+            None,
+            ContextTokens(None, vector=torch.zeros(1, 8)),
+        )
 
 
 def _box_scenes() -> tuple[list[Scene], torch.Tensor]:
     table = SceneBox("table", (0, 0.15, -0.02), (0.6, 0.6, 0.02), name="table")
     spots = [(-0.3, 0.2), (0.3, 0.2), (-0.1, 0.45), (0.25, 0.5)]
-    scenes = [Scene([table, SceneBox("red box", (x, y, 0.06), (0.05, 0.05, 0.06), name="box_0")])
-              for x, y in spots]  # fmt: skip
+    scenes = [
+        Scene([table, SceneBox("red box", (x, y, 0.06), (0.05, 0.05, 0.06), name="box_0")])
+        for x, y in spots
+    ]
     targets = torch.tensor([[x, y, 0.12] for x, y in spots], dtype=torch.float32)
     return scenes, targets
 
@@ -126,8 +149,12 @@ def test_cfg_batches_repeat_the_scene_and_bind_matches_forward():
         dropped = model(
             x, t, Condition(frame_mask=cond.frame_mask, drop=torch.ones(4, dtype=torch.bool)), batch
         )
-        other = model(x, t, Condition(frame_mask=cond.frame_mask, drop=torch.ones(4, dtype=torch.bool)),
-                      batch.index([1, 0]))  # fmt: skip
+        other = model(
+            x,
+            t,
+            Condition(frame_mask=cond.frame_mask, drop=torch.ones(4, dtype=torch.bool)),
+            batch.index([1, 0]),
+        )
     torch.testing.assert_close(a, b)
     torch.testing.assert_close(a, c)
     torch.testing.assert_close(dropped, other)  # dropped rows ignore the scene (CFG's null)

@@ -87,11 +87,16 @@ def _object_only(
         pos, rot = start + np.stack([np.zeros(40), np.zeros(40), z], 1), None
     t = len(pos)
     return HOISequence(
-        fps=20.0, object_name=obj.name, object_transl=pos,
-        object_orient=np.zeros((t, 3)) if rot is None else rot.as_rotvec(), hands={},
-        object_vertices=np.asarray(obj.mesh.vertices), object_faces=np.asarray(obj.mesh.faces),
-        labels={"action": spec.action, "active_hands": spec.active_hands}, metadata={"seed": spec.seed},
-    )  # fmt: skip
+        fps=20.0,
+        object_name=obj.name,
+        object_transl=pos,
+        object_orient=np.zeros((t, 3)) if rot is None else rot.as_rotvec(),
+        hands={},
+        object_vertices=np.asarray(obj.mesh.vertices),
+        object_faces=np.asarray(obj.mesh.faces),
+        labels={"action": spec.action, "active_hands": spec.active_hands},
+        metadata={"seed": spec.seed},
+    )
 
 
 def test_goal_placements_carry_scene_goal_labels_and_captions():
@@ -157,6 +162,15 @@ def test_generate_with_a_scene_reads_it_then_says_the_model_has_no_scene_input(t
     assert result.exit_code == 2 and "has no scene input" in result.output
     assert not out.exists()
     (tmp_path / "bad.json").write_text("{}")
-    result = CliRunner().invoke(app, ["generate", "The person lifts the mug.", "--scene", str(tmp_path / "bad.json"),
-                                      "--out", str(out)])  # fmt: skip
+    result = CliRunner().invoke(
+        app,
+        [
+            "generate",
+            "The person lifts the mug.",
+            "--scene",
+            str(tmp_path / "bad.json"),
+            "--out",
+            str(out),
+        ],
+    )
     assert result.exit_code == 2 and "not a hoisynth scene" in result.output

@@ -63,8 +63,9 @@ def _blue_mask(img):
 
 
 def test_gif_has_every_frame_at_the_sequence_rate(tmp_path, hand, moving):
-    out = video.render_sequence(moving, tmp_path / "m.gif", hand_model=hand, width=W, height=H,
-                                progress=False)  # fmt: skip
+    out = video.render_sequence(
+        moving, tmp_path / "m.gif", hand_model=hand, width=W, height=H, progress=False
+    )
     frames = iio.imread(out)
     assert frames.shape == (T, H, W, 3)
     with Image.open(out) as im:
@@ -77,8 +78,9 @@ def test_gif_has_every_frame_at_the_sequence_rate(tmp_path, hand, moving):
     d = video.gif_durations_ms(30, 30.0)
     assert set(d) <= {30, 40} and sum(d) == 1000
     # stride 2 at real time: half the frames, twice as long each
-    out2 = video.render_sequence(moving, tmp_path / "s.gif", hand_model=hand, width=W, height=H,
-                                 stride=2, progress=False)  # fmt: skip
+    out2 = video.render_sequence(
+        moving, tmp_path / "s.gif", hand_model=hand, width=W, height=H, stride=2, progress=False
+    )
     assert iio.imread(out2).shape[0] == T // 2
     with Image.open(out2) as im:
         assert im.info["duration"] == 200
@@ -103,24 +105,37 @@ def test_frames_change_only_when_something_moves(hand, moving):
 def test_world_up_is_image_up_and_front_right_is_world_x(hand):
     # object lifted straight up: its pixels move up in the front view
     lift = build_scene(_sequence(shift=(0.0, 0.0, 0.12)), hand)
-    rows = [np.nonzero(_blue_mask(video.render_frame(lift, t, width=W, height=H)))[0].mean()
-            for t in (0, T - 1)]  # fmt: skip
+    rows = [
+        np.nonzero(_blue_mask(video.render_frame(lift, t, width=W, height=H)))[0].mean()
+        for t in (0, T - 1)
+    ]
     assert rows[1] < rows[0] - 5
     # object moved toward +x: right in the front view; toward +y: up in the top view
     side = build_scene(_sequence(shift=(0.12, 0.0, 0.0)), hand)
-    cols = [np.nonzero(_blue_mask(video.render_frame(side, t, width=W, height=H)))[1].mean()
-            for t in (0, T - 1)]  # fmt: skip
+    cols = [
+        np.nonzero(_blue_mask(video.render_frame(side, t, width=W, height=H)))[1].mean()
+        for t in (0, T - 1)
+    ]
     assert cols[1] > cols[0] + 5
     away = build_scene(_sequence(shift=(0.0, 0.12, 0.0)), hand)
-    rows = [np.nonzero(_blue_mask(video.render_frame(away, t, ["top"], width=W, height=H)))[0]
-            .mean() for t in (0, T - 1)]  # fmt: skip
+    rows = [
+        np.nonzero(_blue_mask(video.render_frame(away, t, ["top"], width=W, height=H)))[0].mean()
+        for t in (0, T - 1)
+    ]
     assert rows[1] < rows[0] - 5
     assert np.allclose(to_render_coords([[1.0, 2.0, 3.0]]), [[1.0, 3.0, -2.0]])
 
 
 def test_png_strip_tiles_key_frames_by_view(tmp_path, hand, moving):
-    out = video.render_sequence(moving, tmp_path / "k.png", hand_model=hand, views="front,top",
-                                width=W, height=H, progress=False)  # fmt: skip
+    out = video.render_sequence(
+        moving,
+        tmp_path / "k.png",
+        hand_model=hand,
+        views="front,top",
+        width=W,
+        height=H,
+        progress=False,
+    )
     strip = iio.imread(out)
     pad = video.TILE_PAD
     assert strip.shape == (2 * H + 3 * pad, 6 * W + 7 * pad, 3)
@@ -236,8 +251,14 @@ def test_bad_requests_fail_clearly(tmp_path, hand, moving):
 
 def test_render_file_reads_a_saved_sequence(tmp_path, moving):
     moving.save(tmp_path / "seq.npz")
-    out = video.render_file(tmp_path / "seq.npz", tmp_path / "o" / "s.png", views="side",
-                            width=W, height=H, progress=False)  # fmt: skip
+    out = video.render_file(
+        tmp_path / "seq.npz",
+        tmp_path / "o" / "s.png",
+        views="side",
+        width=W,
+        height=H,
+        progress=False,
+    )
     assert iio.imread(out).shape == (H + 2 * video.TILE_PAD, 6 * W + 7 * video.TILE_PAD, 3)
 
 
