@@ -84,46 +84,20 @@ __all__ = [
 
 #: The per-sequence keys, in report order.
 FUNCTIONAL_KEYS: tuple[str, ...] = (
-    "unsupported_moving_frames",
-    "unsupported_max_speed",
-    "unsupported_ok",
-    "floating_frames",
-    "pre_contact_displacement_m",
-    "join_jump_m",
-    "max_object_step_m",
-    "table_penetration_mm",
-    "right_table_penetration_mm",
-    "left_table_penetration_mm",
-    "hand_hand_penetration_mm",
-    "end_height_m",
-    "put_down_ok",
-    "shake_oscillations",
-    "shake_ok",
-    "pour_tilt_deg",
-    "pour_ok",
-    "handover_displacement_m",
-    "handover_ok",
-    "pass_ok",
-    "action_check_ok",
-)
+    "unsupported_moving_frames", "unsupported_max_speed", "unsupported_ok", "floating_frames",
+    "pre_contact_displacement_m", "join_jump_m", "max_object_step_m", "table_penetration_mm",
+    "right_table_penetration_mm", "left_table_penetration_mm", "hand_hand_penetration_mm",
+    "end_height_m", "put_down_ok", "shake_oscillations", "shake_ok", "pour_tilt_deg", "pour_ok",
+    "handover_displacement_m", "handover_ok", "pass_ok", "action_check_ok",
+)  # fmt: skip
 
 
 #: The columns of the benchmark's functional table.
 FUNCTIONAL_TABLE: tuple[str, ...] = (
-    "unsupported_ok",
-    "unsupported_max_speed",
-    "floating_frames",
-    "pre_contact_displacement_m",
-    "join_jump_m",
-    "table_penetration_mm",
-    "hand_hand_penetration_mm",
-    "put_down_ok",
-    "action_check_ok",
-    "shake_ok",
-    "pour_ok",
-    "handover_ok",
-    "pass_ok",
-)
+    "unsupported_ok", "unsupported_max_speed", "floating_frames", "pre_contact_displacement_m",
+    "join_jump_m", "table_penetration_mm", "hand_hand_penetration_mm", "put_down_ok",
+    "action_check_ok", "shake_ok", "pour_ok", "handover_ok", "pass_ok",
+)  # fmt: skip
 
 #: key -> (column label, unit, which way is better) for the report tables.
 FUNCTIONAL_INFO: dict[str, tuple[str, str, str]] = {

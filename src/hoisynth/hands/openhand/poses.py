@@ -40,26 +40,12 @@ _D = np.deg2rad
 LONG_FINGERS = ("index", "middle", "ring", "pinky")
 
 #: (3 joint kinds, 3 axes (flex, abd, twist), [min, max]) anatomical ranges (radians).
-FINGER_RANGE = _D(
-    np.array(
-        [
-            [[-25, 90], [-20, 20], [-8, 8]],
-            [[-5, 105], [-4, 4], [-4, 4]],
-            [[-10, 80], [-4, 4], [-4, 4]],
-        ],
-        dtype=np.float64,
-    )
-)
-THUMB_RANGE = _D(
-    np.array(
-        [
-            [[-30, 55], [-30, 55], [-30, 45]],
-            [[-15, 70], [-12, 12], [-10, 25]],
-            [[-20, 85], [-5, 5], [-5, 5]],
-        ],
-        dtype=np.float64,
-    )
-)
+FINGER_RANGE = _D(np.array([[[-25, 90], [-20, 20], [-8, 8]],
+                            [[-5, 105], [-4, 4], [-4, 4]],
+                            [[-10, 80], [-4, 4], [-4, 4]]], dtype=np.float64))  # fmt: skip
+THUMB_RANGE = _D(np.array([[[-30, 55], [-30, 55], [-30, 45]],
+                           [[-15, 70], [-12, 12], [-10, 25]],
+                           [[-20, 85], [-5, 5], [-5, 5]]], dtype=np.float64))  # fmt: skip
 
 
 def anatomical_ranges() -> np.ndarray:
