@@ -321,8 +321,22 @@ def _handover_target(place: str | None, pick: _Picker) -> str:
 
 #: The clauses of the actions done with the object held, by step verb: ``{o}`` the object (or
 #: "it" once named), ``{h}`` the hand phrase (may be empty), ``{it}`` / ``{its}`` its pronouns,
-#: ``{into}`` where a pour goes (may be empty).
+#: ``{into}`` where a pour goes (may be empty), ``{target}`` where it is moved, ``{who}`` whom
+#: it is handed to.
 _HELD_CLAUSES: dict[str, tuple[str, ...]] = {
+    "move": (
+        "moves {o} to {target}{h}",
+        "slides {o} over to {target}{h}",
+        "moves {o} over to {target}{h} and sets {it} down",
+        "carries {o} over to {target}{h}",
+        "relocates {o} to {target}{h}",
+    ),
+    "handover": (
+        "passes {o} to {who}{h}",
+        "offers {o} to {who}{h}",
+        "holds {o} out to {who}{h}",
+        "gives {o} to {who}{h}",
+    ),
     "inspect": (
         "brings {o} in front of their eyes and rotates {it}{h} to inspect {it}",
         "rotates {o}{h} in front of their eyes to examine {it}",
@@ -484,17 +498,7 @@ class _Narrator:
     def move(self, hand: str, place: str | None) -> str:
         _, target = _place_phrase(place or "new_place", moving=True)
         self.holding = None
-        o = self.obj()
-        h = self.hand_phrase(hand)
-        return self.pick.choice(
-            (
-                f"moves {o} to {target}{h}",
-                f"slides {o} over to {target}{h}",
-                f"moves {o} over to {target}{h} and sets {self.it} down",
-                f"carries {o} over to {target}{h}",
-                f"relocates {o} to {target}{h}",
-            )
-        )
+        return self._held("move", hand, target=target)
 
     def pass_(self, hand: str, place: str | None) -> str:
         source, receiver = hand.split("->")
@@ -516,17 +520,8 @@ class _Narrator:
         return self.pick.choice(options)
 
     def handover(self, hand: str, place: str | None) -> str:
-        who = _handover_target(place, self.pick)
-        o = self.obj()
-        h = self.hand_phrase(hand)
-        return self.pick.choice(
-            (
-                f"passes {o} to {who}{h}",
-                f"offers {o} to {who}{h}",
-                f"holds {o} out to {who}{h}",
-                f"gives {o} to {who}{h}",
-            )
-        )
+        who = _handover_target(place, self.pick)  # drawn before the object and hand phrases
+        return self._held("handover", hand, who=who)
 
     def inspect(self, hand: str, place: str | None) -> str:
         return self._held("inspect", hand)

@@ -223,39 +223,17 @@ def build_pose_library(sk: Skeleton) -> dict[str, np.ndarray]:
     z = np.zeros((15, 3))
     ang_lib["flat"] = z
     ang_lib["relaxed"] = _set_thumb(
-        _fingers(
-            {
-                "index": (12, 18, 8, 1),
-                "middle": (16, 24, 10, 0),
-                "ring": (20, 30, 12, -1),
-                "pinky": (24, 34, 14, -2),
-            }
-        ),
-        (12, 12, 8, 10, 10),
-    )
+        _fingers({"index": (12, 18, 8, 1), "middle": (16, 24, 10, 0), "ring": (20, 30, 12, -1),
+                  "pinky": (24, 34, 14, -2)}), (12, 12, 8, 10, 10))  # fmt: skip
     ang_lib["open_wide"] = _set_thumb(_fingers(_all(-12, 0, 0, 12)), (-20, 20, -5, -5, -5))
-    fist = _fingers(
-        {
-            "index": (82, 100, 55, 0),
-            "middle": (85, 100, 55, 0),
-            "ring": (86, 100, 55, -1),
-            "pinky": (86, 100, 55, -3),
-        }
-    )
+    fist = _fingers({"index": (82, 100, 55, 0), "middle": (85, 100, 55, 0),
+                     "ring": (86, 100, 55, -1), "pinky": (86, 100, 55, -3)})  # fmt: skip
     ang_lib["fist"] = solve_thumb(
         fist, sk, _bone_target(sk, "index", 1, -sk.pad_dirs[2], 0.0175, 0.35), (40, 5, 20, 30, 20)
     )
     ang_lib["point"] = _set_thumb(
-        _fingers(
-            {
-                "index": (0, 4, 2, 2),
-                "middle": (80, 100, 55, 0),
-                "ring": (84, 100, 55, -1),
-                "pinky": (86, 100, 55, -3),
-            }
-        ),
-        (30, 10, 15, 25, 15),
-    )
+        _fingers({"index": (0, 4, 2, 2), "middle": (80, 100, 55, 0), "ring": (84, 100, 55, -1),
+                  "pinky": (86, 100, 55, -3)}), (30, 10, 15, 25, 15))  # fmt: skip
     ang_lib["point"] = solve_thumb(
         ang_lib["point"],
         sk,
@@ -264,10 +242,8 @@ def build_pose_library(sk: Skeleton) -> dict[str, np.ndarray]:
     )
     for d_mm in (30, 45, 60):
         d = d_mm / 1000.0
-        spec = {
-            f: (*_wrap(d, sk, f), {"index": 2, "middle": 0, "ring": -2, "pinky": -4}[f])
-            for f in LONG_FINGERS
-        }
+        spec = {f: (*_wrap(d, sk, f), {"index": 2, "middle": 0, "ring": -2, "pinky": -4}[f])
+                for f in LONG_FINGERS}  # fmt: skip
         fingers = _fingers(spec)
         # thumb pad on the cylinder's far (palmar) side, wrapping it opposite to the fingers,
         # level with the index finger; the cylinder lies against the palm at the knuckles
@@ -278,23 +254,11 @@ def build_pose_library(sk: Skeleton) -> dict[str, np.ndarray]:
         ang_lib[f"power_{d_mm}mm"] = solve_thumb(
             fingers, sk, lambda _j, _a, t=tgt: t, (35, 25, 20, 20, 15)
         )
-    pinch = _fingers(
-        {
-            "index": (38, 42, 22, 0),
-            "middle": (20, 25, 10, 0),
-            "ring": (24, 30, 12, -1),
-            "pinky": (28, 34, 14, -2),
-        }
-    )
+    pinch = _fingers({"index": (38, 42, 22, 0), "middle": (20, 25, 10, 0),
+                      "ring": (24, 30, 12, -1), "pinky": (28, 34, 14, -2)})  # fmt: skip
     ang_lib["pinch"] = solve_thumb(pinch, sk, _pad_target(sk, "index", 0.011), (30, 30, 20, 15, 15))
-    tripod = _fingers(
-        {
-            "index": (40, 40, 20, -2),
-            "middle": (42, 42, 22, 3),
-            "ring": (35, 40, 18, -1),
-            "pinky": (38, 42, 20, -2),
-        }
-    )
+    tripod = _fingers({"index": (40, 40, 20, -2), "middle": (42, 42, 22, 3),
+                       "ring": (35, 40, 18, -1), "pinky": (38, 42, 20, -2)})  # fmt: skip
     tripod_target_i = _pad_target(sk, "index", 0.011)
     tripod_target_m = _pad_target(sk, "middle", 0.011)
     ang_lib["tripod"] = solve_thumb(
@@ -303,23 +267,11 @@ def build_pose_library(sk: Skeleton) -> dict[str, np.ndarray]:
         lambda j, a: 0.5 * (tripod_target_i(j, a) + tripod_target_m(j, a)),
         (30, 30, 20, 15, 15),
     )
-    ok = _fingers(
-        {
-            "index": (45, 60, 35, 0),
-            "middle": (10, 12, 5, 2),
-            "ring": (12, 14, 6, -2),
-            "pinky": (14, 16, 8, -6),
-        }
-    )
+    ok = _fingers({"index": (45, 60, 35, 0), "middle": (10, 12, 5, 2),
+                   "ring": (12, 14, 6, -2), "pinky": (14, 16, 8, -6)})  # fmt: skip
     ang_lib["ok"] = solve_thumb(ok, sk, _pad_target(sk, "index", 0.011), (30, 30, 20, 15, 15))
-    key = _fingers(
-        {
-            "index": (55, 85, 35, 0),
-            "middle": (65, 90, 45, 0),
-            "ring": (70, 95, 50, -1),
-            "pinky": (75, 95, 50, -3),
-        }
-    )
+    key = _fingers({"index": (55, 85, 35, 0), "middle": (65, 90, 45, 0),
+                    "ring": (70, 95, 50, -1), "pinky": (75, 95, 50, -3)})  # fmt: skip
     ang_lib["lateral_pinch"] = solve_thumb(
         key,
         sk,
