@@ -141,6 +141,13 @@ class ProceduralObject:
     seed: int = 0
     shipped: bool = False
 
+    @property
+    def caption_name(self) -> str:
+        """The name captions use: the family in words, with the size unless medium
+        (``"small toy train"``, ``"mug"``)."""
+        family = self.family.replace("_", " ")
+        return f"{self.size_name} {family}" if self.size_name != "medium" else family
+
     def to_object_mesh(self) -> ObjectMesh:
         """Wrap the mesh in :class:`hoisynth.geometry.mesh.ObjectMesh` (imported lazily).
 

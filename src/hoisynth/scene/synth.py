@@ -118,12 +118,6 @@ def plan_goal_choreography(
     )
 
 
-def _display_name(obj: ProceduralObject) -> str:
-    """The generator's caption name of an object."""
-    family = obj.family.replace("_", " ")
-    return f"{obj.size_name} {family}" if obj.size_name != "medium" else family
-
-
 def check_in_scene(
     seq: HOISequence,
     scene: Scene,
@@ -227,8 +221,6 @@ def _finish(
     labels = {**seq.labels, "scene_check": {**check, "attempt": attempt}}
     if goal is not None:
         labels.update(action=goal_action(), scene_goal=goal.name, detail_target=goal.name)
-        seq = replace(
-            seq, texts=goal_texts(_display_name(obj), spec.active_hands, goal.phrase, rng)
-        )
+        seq = replace(seq, texts=goal_texts(obj.caption_name, spec.active_hands, goal.phrase, rng))
     seq.labels = labels
     return seq

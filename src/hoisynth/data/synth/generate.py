@@ -364,11 +364,8 @@ def compose_sequence(
         )
 
     grasp_frame = int(round(plan.grasp_time * fps))
-    display = obj.name.replace("_", " ")
-    size, family = obj.size_name, obj.family.replace("_", " ")
-    display = f"{size} {family}" if size != "medium" else family
     text_labels = TextLabels(
-        object_name=display,
+        object_name=obj.caption_name,
         action=spec.action,
         plan=plan.steps,
         hands=spec.active_hands,
