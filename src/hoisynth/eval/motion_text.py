@@ -62,7 +62,7 @@ from hoisynth._io import read_json
 from hoisynth.data.sequence import SIDES, HOISequence
 from hoisynth.errors import CheckpointError, EvaluationError, TrainingConfigError
 from hoisynth.eval._weights import save_with_sidecar, weight_paths
-from hoisynth.eval.recognition import pad_features
+from hoisynth.eval.recognition import check_positive_ints, check_ranges, pad_features
 from hoisynth.eval.records import split_records, subset_records
 from hoisynth.geometry import rotations
 
@@ -310,19 +310,19 @@ class MotionTextConfig:
 
     def validate(self) -> None:
         """Raise :class:`TrainingConfigError` naming the first bad setting."""
-        for name in (
-            "hidden",
-            "layers",
-            "embed_dim",
-            "latent_dim",
-            "text_hidden",
-            "max_frames",
-            "epochs",
-            "texts_per_level",
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise TrainingConfigError(f"{name} must be a positive integer, got {value!r}")
+        check_positive_ints(
+            self,
+            (
+                "hidden",
+                "layers",
+                "embed_dim",
+                "latent_dim",
+                "text_hidden",
+                "max_frames",
+                "epochs",
+                "texts_per_level",
+            ),
+        )
         if (
             isinstance(self.batch_size, bool)
             or not isinstance(self.batch_size, int)
@@ -342,12 +342,7 @@ class MotionTextConfig:
             "val_fraction": 0 <= self.val_fraction < 1,
             "weights": len(self.weights) == 6 and all(w >= 0 for w in self.weights),
         }
-        for name, ok in checks.items():
-            if not ok:
-                raise TrainingConfigError(
-                    f"evaluator setting {name}={getattr(self, name)!r} is out of range; see "
-                    "MotionTextConfig's docstring"
-                )
+        check_ranges(self, checks, "evaluator")
 
 
 @dataclass

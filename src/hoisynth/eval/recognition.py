@@ -149,6 +149,25 @@ def recognition_features(
 
 
 # ---------------------------------------------------------------------------- config / network
+def check_positive_ints(config: object, names: Iterable[str]) -> None:
+    """Raise :class:`TrainingConfigError` at the first of ``names`` of ``config`` that is not a
+    positive integer (the settings check of the recognizer's and the evaluator's configs)."""
+    for name in names:
+        value = getattr(config, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise TrainingConfigError(f"{name} must be a positive integer, got {value!r}")
+
+
+def check_ranges(config: object, checks: dict[str, bool], what: str) -> None:
+    """Raise :class:`TrainingConfigError` at the first setting whose check is False."""
+    for name, ok in checks.items():
+        if not ok:
+            raise TrainingConfigError(
+                f"{what} setting {name}={getattr(config, name)!r} is out of range; see "
+                f"{type(config).__name__}'s docstring"
+            )
+
+
 @dataclass
 class RecognizerConfig:
     """Network, preprocessing and training settings of the action recognizer.
@@ -189,10 +208,9 @@ class RecognizerConfig:
             raise TrainingConfigError(
                 f"unknown recognizer variant {self.variant!r}; use one of {', '.join(VARIANTS)}"
             )
-        for name in ("hidden", "layers", "embed_dim", "max_frames", "epochs", "batch_size"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise TrainingConfigError(f"{name} must be a positive integer, got {value!r}")
+        check_positive_ints(
+            self, ("hidden", "layers", "embed_dim", "max_frames", "epochs", "batch_size")
+        )
         checks = {
             "dropout": 0 <= self.dropout < 1,
             "fps": self.fps > 0 and math.isfinite(self.fps),
@@ -202,12 +220,7 @@ class RecognizerConfig:
             "noise_std": self.noise_std >= 0,
             "val_fraction": 0 <= self.val_fraction < 1,
         }
-        for name, ok in checks.items():
-            if not ok:
-                raise TrainingConfigError(
-                    f"recognizer setting {name}={getattr(self, name)!r} is out of range; see "
-                    "RecognizerConfig's docstring"
-                )
+        check_ranges(self, checks, "recognizer")
 
     @property
     def feature_dim(self) -> int:
