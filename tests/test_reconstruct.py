@@ -16,7 +16,7 @@ from hoisynth.cli import app
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.geometry.sdf_grid import SDFGrid
 from hoisynth.hands.openhand import openhand_pose
-from hoisynth.reconstruct.align import align_grasp
+from hoisynth.reconstruct.align import AlignConfig, align_grasp
 from hoisynth.reconstruct.carry import carry_object
 from hoisynth.reconstruct.fit import FitConfig, fit_hand
 from hoisynth.reconstruct.layouts import LAYOUTS, get_layout, to_hoisynth
@@ -45,8 +45,9 @@ def test_fit_recovers_known_pose_from_clean_keypoints(hand) -> None:
     hp = hp * rng.uniform(0.3, 0.7, (T, 1))
     tr = rng.normal(0, 0.2, (T, 3))
     kp = _pose(hand, go, hp, tr)
+    # 60 steps: 1.0 mm (200: 0.2 mm); the bound stays 2 mm
     fit = fit_hand(hand, "right", HandKeypoints(kp, np.ones(kp.shape[:2])),
-                   FitConfig(steps=200, w_acceleration=0.0, w_velocity=0.0))  # fmt: skip
+                   FitConfig(steps=60, w_acceleration=0.0, w_velocity=0.0))  # fmt: skip
     mpjpe = np.linalg.norm(fit.joints - kp, axis=-1).mean()
     assert mpjpe < 0.002, mpjpe
     # same inputs, same fit
@@ -209,7 +210,8 @@ def test_alignment_reduces_penetration(hand) -> None:
     # put the box's top 6 mm above the hand's lowest point: the hand sinks into it
     centre = verts.mean(0)
     pos = np.array([centre[0], centre[1], verts[:, 2].min() - 0.03 + 0.006])
-    res = align_grasp(hand, sdf, np.eye(3), pos, {"right": (np.zeros(3), hp, np.zeros(3), 1.0)})
+    res = align_grasp(hand, sdf, np.eye(3), pos, {"right": (np.zeros(3), hp, np.zeros(3), 1.0)},
+                      AlignConfig(steps=40))  # fmt: skip
     assert res.penetration_before > 0.004
     assert res.penetration_after < 0.5 * res.penetration_before
 
@@ -275,12 +277,13 @@ def test_loader_accepts_nan_where_confidence_is_zero(tmp_path) -> None:  # noqa:
 
 
 def _grasp_tracks(hand) -> dict:  # noqa: ANN001
-    """A right hand that comes down onto a box, holds it while lifting, lets go and leaves."""
-    T = 60
+    """A right hand that comes down onto a box, holds it while lifting, lets go and leaves
+    (1.5 s at 20 fps)."""
+    T = 30
     fist = np.asarray(openhand_pose("flat"))
     t = np.arange(T)
-    z = np.interp(t, [0, 20, 25, 40, 45, 59], [0.15, 0.0, 0.0, 0.0, 0.0, 0.15])
-    x = np.interp(t, [0, 20, 45, 59], [0.2, 0.0, 0.0, 0.2])
+    z = np.interp(t, [0, 10, 12, 20, 22, 29], [0.15, 0.0, 0.0, 0.0, 0.0, 0.15])
+    x = np.interp(t, [0, 10, 22, 29], [0.2, 0.0, 0.0, 0.2])
     go = np.zeros((T, 3))
     tr = np.stack([x, np.zeros(T), z], 1)
     kp = _pose(hand, go, np.tile(fist, (T, 1)), tr)
@@ -306,7 +309,8 @@ def test_cli_reconstruct_end_to_end(tmp_path, hand) -> None:  # noqa: ANN001
     np.savez(tracks / "rec_a.npz", **_grasp_tracks(hand))
     out = tmp_path / "out"
     res = CliRunner().invoke(
-        app, ["data", "reconstruct", "--tracks", str(tracks), "--out", str(out)]
+        app,
+        ["data", "reconstruct", "--tracks", str(tracks), "--out", str(out), "--fit-steps", "40"],
     )
     assert res.exit_code == 0, res.output
     report = json.loads((out / "report.json").read_text())

@@ -228,8 +228,14 @@ def bench_reconstruct(
     method: Annotated[str, typer.Option(help="contact (default) or paper (the earlier rule).")] = (
         "contact"
     ),
+    video: Annotated[
+        bool, typer.Option(help="Render single-hand sequences, run the video path (video extra).")
+    ] = False,
+    landmarks_cache: Annotated[
+        Path | None, typer.Option(help="--video: keep/reuse the landmarks in this folder.")
+    ] = None,
 ) -> None:
-    """Reconstruct noisy tracks of ground-truth sequences: MPJPE, transitions, object, contact."""
+    """Reconstruct noisy tracks (or rendered videos) of ground-truth sequences against truth."""
     from hoisynth.reconstruct.bench import (
         baseline_config,
         format_table,
@@ -241,10 +247,26 @@ def bench_reconstruct(
     if method not in ("contact", "paper"):
         raise HoisynthError(f"--method {method!r} is unknown; use contact or paper")
     levels = [float(x) for x in noise.split(",") if x.strip()]
+    config = baseline_config() if method == "paper" else ReconstructConfig()
+    if video:
+        from hoisynth.reconstruct.video import landmarker_model_path
+        from hoisynth.reconstruct.video_bench import (
+            format_video_table,
+            run_video_benchmark,
+            single_hand_sequences,
+        )
+
+        landmarker_model_path()  # the extra is installed, before any work
+        seqs = single_hand_sequences(load_sequences(data, 10**9))[:num]
+        if not seqs:
+            raise HoisynthError(f"--data {data} holds no single-hand sequences; run hoisynth "
+                                "data synth first")  # fmt: skip
+        rows = run_video_benchmark(seqs, config, landmarks_cache=landmarks_cache)
+        typer.echo(format_video_table(rows))
+        return
     seqs = load_sequences(data, num)
     if not seqs:
         raise HoisynthError(f"--data {data} holds no sequences; run hoisynth data synth first")
-    config = baseline_config() if method == "paper" else ReconstructConfig()
     typer.echo(format_table(run_reconstruct_benchmark(seqs, levels, seed=seed, config=config)))
 
 
@@ -1356,25 +1378,53 @@ def data_prepare_grab(
 @data_app.command("reconstruct")
 @user_errors
 def data_reconstruct(
-    tracks: Annotated[Path, typer.Option(help="Folder of .npz hand-track files.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Empty folder for the dataset.")],
+    tracks: Annotated[Path | None, typer.Option(help="Folder of .npz hand-track files.")] = None,
+    video: Annotated[
+        Path | None,
+        typer.Option(help="A video recording folder or a folder of them (video extra)."),
+    ] = None,
     object_: Annotated[
         Path | None, typer.Option("--object", help="Object mesh file (unless in the tracks).")
     ] = None,
     hand_model: Annotated[str, typer.Option(help="Hand model: openhand or mano.")] = "openhand",
     mano_dir: ManoDirOption = None,
+    landmarker: Annotated[
+        Path | None, typer.Option(help="--video: a hand_landmarker.task (default: the extra's).")
+    ] = None,
+    fit_steps: Annotated[
+        int, typer.Option(help="Hand-fit optimiser steps (fewer: faster, less exact).")
+    ] = 150,
 ) -> None:
-    """Hand-object sequences from tracked hands (docs/reconstruction.md): report per file."""
+    """Hand-object sequences from tracked hands or videos (docs/reconstruction.md)."""
+    if (tracks is None) == (video is None):
+        raise HoisynthError("give exactly one of --tracks DIR (track files) or --video DIR "
+                            "(video recordings)")  # fmt: skip
+    if fit_steps < 1:
+        raise HoisynthError(f"--fit-steps is {fit_steps}; give at least 1 (default 150)")
     _check_output_folder(out)
     from hoisynth import hands
     from hoisynth.geometry.mesh import ObjectMesh
-    from hoisynth.reconstruct.folder import reconstruct_folder
+    from hoisynth.reconstruct.fit import FitConfig
+    from hoisynth.reconstruct.folder import reconstruct_folder, reconstruct_video_folder
+    from hoisynth.reconstruct.pipeline import ReconstructConfig
 
+    config = ReconstructConfig(fit=FitConfig(steps=fit_steps))
     hand = hands.create(hands.check_name(hand_model), mano_dir, flat_hand_mean=True)
     mesh = ObjectMesh.load(object_) if object_ is not None else None
-    total = len(list(tracks.glob("*.npz"))) if tracks.is_dir() else 0
-    with _progress_bar(total, "reconstruct", "seq") as bar:
-        results = reconstruct_folder(tracks, out, hand, mesh, progress=lambda _r: bar.update(1))
+    if tracks is not None:
+        total = len(list(tracks.glob("*.npz"))) if tracks.is_dir() else 0
+        with _progress_bar(total, "reconstruct", "seq") as bar:
+            results = reconstruct_folder(tracks, out, hand, mesh, config,
+                                         progress=lambda _r: bar.update(1))  # fmt: skip
+    else:
+        from hoisynth.reconstruct.video import find_recordings
+
+        total = len(find_recordings(video))
+        with _progress_bar(total, "reconstruct video", "rec") as bar:
+            results = reconstruct_video_folder(video, out, hand, mesh, config,
+                                               model_path=landmarker,
+                                               progress=lambda _r: bar.update(1))  # fmt: skip
     for r in results:
         typer.echo(f"{r.name}: " + ("accepted" if r.accepted else f"rejected: {r.reason}"))
     ok = sum(r.accepted for r in results)

@@ -1,4 +1,5 @@
-"""Reconstruct a folder of track files into a dataset folder (``hoisynth data reconstruct``).
+"""Reconstruct a folder of track files (or video recordings) into a dataset folder
+(``hoisynth data reconstruct --tracks DIR | --video DIR``).
 
 Output: ``OUT/train/<name>.npz`` for every accepted recording, ``OUT/index.json`` (a
 :class:`~hoisynth.data.index.DatasetIndex`, so ``hoisynth train --data OUT`` reads it) and
@@ -19,7 +20,7 @@ from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.reconstruct.pipeline import ReconstructConfig, Reconstruction, reconstruct
 from hoisynth.reconstruct.tracks import load_tracks
 
-__all__ = ["reconstruct_folder"]
+__all__ = ["reconstruct_folder", "reconstruct_video_folder"]
 
 
 def _mesh_for(tracks, mesh: ObjectMesh | None) -> ObjectMesh:  # noqa: ANN001
@@ -45,18 +46,88 @@ def reconstruct_folder(
     files = sorted(src.glob("*.npz"))
     if not files:
         raise HoisynthError(f"--tracks {src} holds no .npz track files; see docs/reconstruction.md")
-    if DatasetIndex.exists(out):
-        raise HoisynthError(f"{out} already holds a dataset (index.json); pass an empty --out")
+    _check_out(out)
     loaded = [load_tracks(p) for p in files]  # every file checked before any work
     meshes = [_mesh_for(t, mesh) for t in loaded]
+    jobs = [(t.name, lambda t=t: (t, {}), m) for t, m in zip(loaded, meshes, strict=True)]
+    return _reconstruct_jobs(jobs, out, hand, config, progress, fps=loaded[0].fps)
+
+
+def reconstruct_video_folder(
+    video_dir: str | Path,
+    out_dir: str | Path,
+    hand,  # noqa: ANN001 - HandModel (flat_hand_mean=True)
+    mesh: ObjectMesh | None = None,
+    config: ReconstructConfig = ReconstructConfig(),
+    progress: Callable[[Reconstruction], None] | None = None,
+    model_path: str | Path | None = None,
+) -> list[Reconstruction]:
+    """Reconstruct video recordings (:mod:`hoisynth.reconstruct.video`): ``video_dir`` is one
+    recording folder or a folder of them. Each is read and checked, and the landmarker found,
+    before any work; a recording where no hand is found is reported as rejected."""
+    from hoisynth.reconstruct.video import (
+        VideoError,
+        detect_landmarks,
+        find_recordings,
+        landmarker_model_path,
+        load_video_recording,
+        model_hand_size,
+        recording_tracks,
+    )
+
+    out = Path(out_dir)
+    recs = [load_video_recording(p) for p in find_recordings(video_dir)]
+    _check_out(out)
+    meshes = []
+    for r in recs:
+        if r.object_mesh is not None:
+            meshes.append(ObjectMesh.load(r.object_mesh))
+        elif mesh is None:
+            raise HoisynthError(f"video {r.name}: recording.json names no object_mesh; pass "
+                                "--object MESH")  # fmt: skip
+        else:
+            meshes.append(mesh)
+    model = landmarker_model_path(model_path)
+
+    def job(r):  # noqa: ANN001, ANN202
+        def run():  # noqa: ANN202
+            lm = detect_landmarks(r.frames(), r.fps, len(r.frame_files), model)
+            size = r.hand_size or model_hand_size(hand)
+            try:
+                tracks, dropped = recording_tracks(r, lm, size)
+            except VideoError as exc:
+                return None, {"reason": str(exc)}
+            found = {f"found_{s}": round(float((lm.score[s] > 0).mean()), 4) for s in lm.score}
+            return tracks, {**found, "dropped_sides": dropped,
+                            "landmarker_ms_per_frame": round(lm.seconds_per_frame * 1000, 1)}  # fmt: skip
+
+        return run
+
+    jobs = [(r.name, job(r), m) for r, m in zip(recs, meshes, strict=True)]
+    return _reconstruct_jobs(jobs, out, hand, config, progress, fps=recs[0].fps)
+
+
+def _check_out(out: Path) -> None:
+    if DatasetIndex.exists(out):
+        raise HoisynthError(f"{out} already holds a dataset (index.json); pass an empty --out")
+
+
+def _reconstruct_jobs(jobs, out: Path, hand, config, progress, fps: float) -> list[Reconstruction]:  # noqa: ANN001
+    """Run (name, make_tracks, mesh) jobs: ``make_tracks()`` gives (tracks or None, report
+    entries; ``reason`` when None); write the accepted sequences, the index and the report."""
     results, records, report = [], [], []
-    for tracks, m in zip(loaded, meshes, strict=True):
-        rec = reconstruct(tracks, m, hand, config)
+    for name, make, m in jobs:
+        tracks, extra = make()
+        if tracks is None:
+            rec = Reconstruction(name, None, False, extra.pop("reason"), info=dict(extra))
+        else:
+            rec = reconstruct(tracks, m, hand, config)
+            rec.info.update(extra)
         results.append(rec)
-        entry = {"name": tracks.name, "accepted": rec.accepted, "reason": rec.reason,
+        entry = {"name": name, "accepted": rec.accepted, "reason": rec.reason,
                  "holds": [list(h) for h in rec.holds], **rec.info}  # fmt: skip
         if rec.accepted and rec.sequence is not None:
-            rel = f"train/{tracks.name}.npz"
+            rel = f"train/{name}.npz"
             rec.sequence.save(out / rel)
             lab = rec.sequence.labels
             records.append(IndexRecord(file=rel, split="train", object=tracks.object_name,
@@ -70,5 +141,5 @@ def reconstruct_folder(
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "report.json", json.dumps(report, indent=2))
     DatasetIndex(records, source="reconstruct", hand_model=hand.name,
-                 fps=loaded[0].fps, split_scheme="objects").write(out)  # fmt: skip
+                 fps=fps, split_scheme="objects").write(out)  # fmt: skip
     return results

@@ -177,6 +177,73 @@ def render_meshes(
     return _to_uint8(color_buf.reshape(height, width, 3))
 
 
+def render_with_camera(
+    meshes: Sequence[MeshSpec],
+    intrinsics: np.ndarray,
+    world_to_camera: np.ndarray,
+    *,
+    width: int,
+    height: int,
+    background: Sequence[float] | np.ndarray = (1.0, 1.0, 1.0),
+) -> np.ndarray:
+    """Render meshes seen by a pinhole camera with explicit intrinsics and extrinsics.
+
+    The camera follows OpenCV's convention: a world point ``p`` has camera coordinates
+    ``q = R p + t`` (``world_to_camera`` = [[R, t], [0, 1]]; x right, y down, z forward) and
+    lands on pixel ``(fx q_x / q_z + cx, fy q_y / q_z + cy)``, with pixel ``(i, j)`` covering
+    ``[i, i + 1) x [j, j + 1)`` (its centre at ``i + 0.5``; the image centre is ``(W/2, H/2)``).
+    Shading as :func:`render_meshes` (a head light and a key light above the camera).
+
+    Args:
+        meshes: list of ``(vertices (V, 3), faces (F, 3), rgb)`` in world coordinates.
+        intrinsics: (3, 3) ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` in pixels.
+        world_to_camera: (4, 4) rigid transform (or (3, 4)).
+        width, height: image size in pixels.
+        background: rgb in [0, 1], or an (height, width, 3) uint8 image drawn behind all meshes
+            (e.g. a static table rendered once for all frames of a fixed camera).
+
+    Returns:
+        (height, width, 3) uint8 image.
+    """
+    if width < 1 or height < 1:
+        raise RenderError(f"image size must be positive; got {width}x{height}")
+    k = np.asarray(intrinsics, dtype=np.float64)
+    ext = np.asarray(world_to_camera, dtype=np.float64)
+    if k.shape != (3, 3) or not np.isfinite(k).all() or k[0, 0] <= 0 or k[1, 1] <= 0:
+        raise RenderError(f"intrinsics must be a finite (3, 3) matrix with fx, fy > 0; got {k}")
+    if ext.shape not in ((4, 4), (3, 4)) or not np.isfinite(ext).all():
+        raise RenderError(f"world_to_camera must be a finite (4, 4) matrix; got shape {ext.shape}")
+    r, t = ext[:3, :3], ext[:3, 3]
+    if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+        raise RenderError("world_to_camera's 3x3 block must be a rotation; fix the extrinsics")
+    items = [it for it in _check(meshes) if len(it[0]) and len(it[1])]
+    bg = np.asarray(background)
+    if bg.ndim == 3:
+        if bg.shape != (height, width, 3):
+            raise RenderError(f"background image is {bg.shape}; give ({height}, {width}, 3)")
+        image = bg.astype(np.float64) / 255.0
+    else:
+        image = np.empty((height, width, 3))
+        image[:] = bg.astype(np.float64)
+    # _raster's camera frame: rows right, up, backward (toward the viewer) in world coordinates
+    rot = np.stack([r[0], -r[1], -r[2]])
+    light_key = rot.T @ np.array([-0.35, 0.55, 0.76])
+    light_key /= np.linalg.norm(light_key)
+    depth_buf = np.full(height * width, np.inf)
+    color_buf = image.reshape(-1, 3)
+    near = 1e-3
+    for v, f, rgb in items:
+        q = v @ r.T + t
+        z = q[:, 2]
+        zs = np.maximum(z, near)
+        sx = k[0, 0] * q[:, 0] / zs + k[0, 1] * q[:, 1] / zs + k[0, 2]
+        sy = k[1, 1] * q[:, 1] / zs + k[1, 2]
+        keep = (z[f] > near).all(1)
+        vn = _vertex_normals(v, f)
+        _raster(f[keep], sx, sy, z, vn, rgb, rot, light_key, width, height, depth_buf, color_buf)
+    return _to_uint8(color_buf.reshape(height, width, 3))
+
+
 def _raster(f, sx, sy, z, vn, rgb, rot, light_key, width, height, depth_buf, color_buf) -> None:
     x0, x1, x2 = sx[f[:, 0]], sx[f[:, 1]], sx[f[:, 2]]
     y0, y1, y2 = sy[f[:, 0]], sy[f[:, 1]], sy[f[:, 2]]
