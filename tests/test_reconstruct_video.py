@@ -24,7 +24,7 @@ from hoisynth.reconstruct.video import (
     lift_landmarks,
     load_video_recording,
     look_at,
-    model_hand_size,
+    rest_keypoints,
 )
 from hoisynth.viz.render import RenderError, render_with_camera
 
@@ -122,6 +122,21 @@ def test_lift_recovers_metric_keypoints_from_exact_landmarks(hand) -> None:  # n
     depth = cam.to_camera(kp4["right"].keypoints)[..., 2].mean(1)
     true = cam.to_camera(gt)[..., 2].mean(1)
     np.testing.assert_allclose(depth / true, 1.1, rtol=0.01)
+    # world landmarks whose fingers are 30 % too long (a shape the PnP depth believes): the
+    # palm's centre from the model's rigid palm is still exact
+    long = lm.world["right"].copy()
+    palm_ids = [0, 1, 5, 9, 13, 17]
+    fingers = [i for i in range(21) if i not in palm_ids]
+    base = long[:, palm_ids].mean(1, keepdims=True)
+    long[:, fingers] = base + 1.3 * (long[:, fingers] - base)
+    distorted = Landmarks(lm.image, {"right": long, "left": lm.world["left"]}, lm.score)
+    kp6, _ = lift_landmarks(distorted, cam, size, smooth=1)
+    kp7, _ = lift_landmarks(distorted, cam, size, smooth=1,
+                            palm={"right": rest_keypoints(hand, "right", size)})  # fmt: skip
+    centre = {n: np.linalg.norm(k["right"].keypoints[:, palm_ids].mean(1)
+                                - gt[:, palm_ids].mean(1), axis=-1)
+              for n, k in (("shape", kp6), ("palm", kp7))}  # fmt: skip
+    assert centre["palm"].max() < 1e-3 and centre["shape"].mean() > 0.01, centre
     # 2 px landmark noise: a few mm laterally, more in depth; the running median helps
     noisy = _synthetic_landmarks(cam, gt, offset_deg=25.0, size=size, pixel_noise=2.0)
     e = {s: np.linalg.norm(lift_landmarks(noisy, cam, size, smooth=s)[0]["right"].keypoints - gt,
@@ -227,7 +242,7 @@ def test_cli_video_end_to_end_with_the_landmarker(tmp_path, hand) -> None:  # no
     found = lm.score["right"] > 0
     err_2d = np.linalg.norm(lm.image["right"][found] - cam.project(gt_pose)[found], axis=-1)
     assert np.median(err_2d) < 12.0, np.median(err_2d)
-    tracks, _ = recording_tracks(rec, lm, model_hand_size(hand))
+    tracks, _ = recording_tracks(rec, lm, hand)
     k = tracks.hands["right"].keypoints[found]
     g = gt_pose[found]
     centred = np.linalg.norm(
@@ -239,14 +254,21 @@ def test_cli_video_end_to_end_with_the_landmarker(tmp_path, hand) -> None:  # no
     assert np.median(across) < 0.01, across
     assert np.abs(q_k[:, 2] / q_g[:, 2] - 1).mean() < 0.25  # depth: the weak point
     assert np.linalg.norm(k - g, axis=-1).mean() < 0.1
-    # the command: a recording without a grasp is reported, not an error
+    # the command (frames without a hand: reported, not an error; the back end after the lift
+    # is the tracks path's, tests/test_reconstruct.py)
+    blank = tmp_path / "videos2" / "rec_b"
+    (blank / "frames").mkdir(parents=True)
+    for i in range(3):
+        save_png(np.full((480, 640, 3), 90, np.uint8), blank / "frames" / f"{i:03d}.png")
+    (blank / "recording.json").write_text(json.dumps({**meta, "object_mesh": None}))
     out_dir = tmp_path / "out"
-    res = CliRunner().invoke(app, ["data", "reconstruct", "--video", str(tmp_path / "videos"),
-                                   "--out", str(out_dir)])  # fmt: skip
+    res = CliRunner().invoke(app, ["data", "reconstruct", "--video", str(tmp_path / "videos2"),
+                                   "--out", str(out_dir), "--object", str(root / "box.obj")])  # fmt: skip
     assert res.exit_code == 0, res.output
     report = json.loads((out_dir / "report.json").read_text())
-    assert [r["name"] for r in report] == ["rec_a"] and report[0]["found_right"] >= 5 / 6
-    assert "rec_a: rejected: no grasp found" in res.output
+    assert [r["name"] for r in report] == ["rec_b"] and not report[0]["accepted"]
+    assert "rec_b: rejected: video rec_b: no hand found in enough frames" in res.output
+    assert json.loads((out_dir / "index.json").read_text())["source"] == "reconstruct"
     # bad input: one line, exit 2, nothing written
     res = CliRunner().invoke(app, ["data", "reconstruct", "--video", str(tmp_path / "nothing"),
                                    "--out", str(tmp_path / "out2")])  # fmt: skip

@@ -71,7 +71,6 @@ def reconstruct_video_folder(
         find_recordings,
         landmarker_model_path,
         load_video_recording,
-        model_hand_size,
         recording_tracks,
     )
 
@@ -92,9 +91,8 @@ def reconstruct_video_folder(
     def job(r):  # noqa: ANN001, ANN202
         def run():  # noqa: ANN202
             lm = detect_landmarks(r.frames(), r.fps, len(r.frame_files), model)
-            size = r.hand_size or model_hand_size(hand)
             try:
-                tracks, dropped = recording_tracks(r, lm, size)
+                tracks, dropped = recording_tracks(r, lm, hand)
             except VideoError as exc:
                 return None, {"reason": str(exc)}
             found = {f"found_{s}": round(float((lm.score[s] > 0).mean()), 4) for s in lm.score}

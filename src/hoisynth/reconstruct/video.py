@@ -11,10 +11,12 @@ wheel carries Google's Apache-2.0 ``hand_landmarker.task``). Steps:
 2. :func:`lift_landmarks` turns them into metric 3D in the world with the camera model
    (:class:`Camera`, OpenCV convention): the world landmarks are scaled to the hand's known size
    (``hand_size``, the total length of its 20 bones; one scale per hand and recording, the
-   median over frames), then the translation that best reprojects them onto the image landmarks is solved in
-   closed form (linear least squares, 3 unknowns from 42 equations); that gives the root depth.
-   The per-frame translations are smoothed over time (a median of 5 frames), the keypoints are
-   moved into the world by the camera's extrinsics.
+   median over frames) and turned by the rotation that best reprojects them onto the image
+   landmarks (PnP, :func:`solve_pose`; MediaPipe's own orientation is 10-45 deg off on rendered
+   hands). The position (the root depth) comes from the hand model's rigid palm at that size:
+   the six palm keypoints, oriented like the lifted ones, posed by PnP on their six image
+   landmarks. The per-frame translations are smoothed over time (a median of 5 frames), the
+   keypoints are moved into the world by the camera's extrinsics.
 3. The keypoints, with the handedness score as confidence (0 where no hand was found), become a
    :class:`~hoisynth.reconstruct.tracks.TrackSequence` and go through the tracks back end
    (:func:`hoisynth.reconstruct.pipeline.reconstruct`).
@@ -47,6 +49,7 @@ import numpy as np
 from scipy.ndimage import median_filter
 
 from hoisynth.errors import HoisynthError
+from hoisynth.reconstruct.fit import PALM_KEYPOINTS, kabsch
 from hoisynth.reconstruct.tracks import SIDES, HandKeypoints, TrackSequence
 
 __all__ = [
@@ -378,6 +381,7 @@ def lift_landmarks(
     min_frames: float = 0.5,
     smooth: int = 5,
     rotation: str = "pnp",
+    palm: dict[str, np.ndarray] | None = None,
 ) -> tuple[dict[str, HandKeypoints], dict[str, str]]:
     """Metric 3D world keypoints from image + world landmarks and the camera (module docstring).
 
@@ -391,6 +395,11 @@ def lift_landmarks(
         rotation: ``"pnp"`` (the hand's rotation from the image landmarks, :func:`solve_pose`)
             or ``"landmarks"`` (the world landmarks' own orientation, only the translation
             solved, :func:`solve_translation`).
+        palm: side -> (21, 3) the hand model's rest keypoints at the hand's size
+            (:func:`rest_keypoints`): the hand's position then comes from its rigid palm
+            (wrist, thumb base, four finger bases), posed by PnP on those six image landmarks,
+            not from the world landmarks' shape (whose PnP depth is 3-15 % too far on
+            rendered hands). None: from the world landmarks.
 
     Returns:
         side -> :class:`HandKeypoints` (hoisynth's 21; MediaPipe's order is the same), and
@@ -414,13 +423,23 @@ def lift_landmarks(
         idx = np.flatnonzero(found)
         local = np.zeros((T, 21, 3))
         tau = np.zeros((T, 3))
+        k = camera.intrinsics
+        template = None
+        if palm is not None:
+            template = palm[side][list(PALM_KEYPOINTS)]
+            template = template - template.mean(0)
         for t in idx:
             pts = scale * (wl[t] - wl[t].mean(0))
             if rotation == "pnp":
-                r, tau[t] = solve_pose(pts, uv[t], camera.intrinsics)
+                r, tau[t] = solve_pose(pts, uv[t], k)
                 local[t] = pts @ r.T
             else:
-                local[t], tau[t] = pts, solve_translation(pts, uv[t], camera.intrinsics)
+                local[t], tau[t] = pts, solve_translation(pts, uv[t], k)
+            if template is not None:  # the palm's centre from the model's rigid palm
+                p = local[t][list(PALM_KEYPOINTS)]
+                turned = template @ kabsch(template, p - p.mean(0)).T
+                _, centre = solve_pose(turned, uv[t][list(PALM_KEYPOINTS)], k)
+                tau[t] = centre - p.mean(0)
         if smooth > 1:  # the running median over the found frames (depth is noisy per frame)
             tau[idx] = median_filter(tau[idx], size=(smooth, 1), mode="nearest")
         world = camera.to_world(local + tau[:, None])
@@ -550,22 +569,36 @@ def find_recordings(folder: str | os.PathLike[str]) -> list[Path]:
     return found
 
 
-def model_hand_size(hand, side: str = "right") -> float:  # noqa: ANN001 - HandModel
-    """The hand model's :func:`hand_size_of` (flat hand, scale 1)."""
+def rest_keypoints(hand, side: str = "right", size: float | None = None) -> np.ndarray:  # noqa: ANN001
+    """(21, 3) the hand model's flat-hand keypoints (scale 1), scaled to total bone length
+    ``size`` when given."""
     import torch
 
     with torch.no_grad():
         z = torch.zeros(1, 3, dtype=hand.dtype)
         j = hand(z, torch.zeros(1, 45, dtype=hand.dtype), side=side, keypoints_only=True).joints
-    return float(hand_size_of(j[0].double().numpy()))
+    j = j[0].double().numpy()
+    return j if size is None else j * (size / float(hand_size_of(j)))
+
+
+def model_hand_size(hand, side: str = "right") -> float:  # noqa: ANN001 - HandModel
+    """The hand model's :func:`hand_size_of` (flat hand, scale 1)."""
+    return float(hand_size_of(rest_keypoints(hand, side)))
 
 
 def recording_tracks(
-    rec: VideoRecording, landmarks: Landmarks, hand_size: float, **lift: object
+    rec: VideoRecording,
+    landmarks: Landmarks,
+    hand,
+    hand_size: float | None = None,
+    **lift: object,  # noqa: ANN001
 ) -> tuple[TrackSequence, dict[str, str]]:
-    """The recording's tracks from its landmarks (and which sides were left out, why);
-    ``lift``: keyword arguments of :func:`lift_landmarks`."""
-    hands, dropped = lift_landmarks(landmarks, rec.camera, hand_size, **lift)
+    """The recording's tracks from its landmarks (and which sides were left out, why), lifted
+    with ``hand``'s rigid palm at ``hand_size`` (default the recording's, else the model's);
+    ``lift``: more keyword arguments of :func:`lift_landmarks`."""
+    size = hand_size or rec.hand_size or model_hand_size(hand)
+    palm = {s: rest_keypoints(hand, s, size) for s in SIDES}
+    hands, dropped = lift_landmarks(landmarks, rec.camera, size, palm=palm, **lift)
     if not hands:
         found = {s: f"{(landmarks.score[s] > 0).mean():.0%}" for s in SIDES}
         raise VideoError(f"video {rec.name}: no hand found in enough frames (right {found['right']}, "

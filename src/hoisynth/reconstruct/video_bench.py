@@ -5,7 +5,7 @@ Each ground-truth sequence with one active hand is rendered with an explicit cam
 object's start, 55 deg above the table, on the person's side: a head-mounted view), showing the
 table, the object, the active hand only (single hand, unoccluded by the other) and drop shadows.
 The frames go through MediaPipe's landmarker, :func:`~hoisynth.reconstruct.video.lift_landmarks`
-and the tracks back end with only the object's initial pose. Figures per sequence: the fraction
+(PnP rotation, the position from the hand model's rigid palm) and the tracks back end with only the object's initial pose. Figures per sequence: the fraction
 of frames where the hand was found, 2D landmark error (pixels, against the ground-truth keypoints
 projected by the same camera), MPJPE of the lifted 3D keypoints and of the fitted hand (world and
 root-relative), grasp and release frame error, object position error while held, acceptance, the
@@ -144,6 +144,7 @@ def run_video_benchmark(
         fix_sides,
         lift_landmarks,
         model_hand_size,
+        rest_keypoints,
     )
 
     config = config or ReconstructConfig()
@@ -164,7 +165,9 @@ def run_video_benchmark(
         gt = seq.hand_outputs(hand, keypoints_only=True)[side].joints.detach().double().numpy()
         found = lm.score[side] > 0
         err2d = np.linalg.norm(lm.image[side][found] - cam.project(gt)[found], axis=-1)
-        hands_kp, _ = lift_landmarks(lm, cam, model_hand_size(hand, side))
+        size = model_hand_size(hand, side)
+        palm = {side: rest_keypoints(hand, side, size)}
+        hands_kp, _ = lift_landmarks(lm, cam, size, palm=palm)
         row = dict(name=name, side=side, frames=seq.num_frames, found=float(found.mean()),
                    error_2d_px=float(np.median(err2d)) if err2d.size else np.nan,
                    ms_per_frame=lm.seconds_per_frame * 1000)  # fmt: skip
