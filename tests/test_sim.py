@@ -133,3 +133,40 @@ def test_retarget_cli_writes_trajectory_and_refuses_bad_input(tiny_dataset, tmp_
     assert not (tmp_path / "t2.npz").exists()
     with pytest.raises(HoisynthError, match="not a retargeting file"):
         Retargeting.load(bad)
+
+
+def _ramp_lag(robot_name: str, joint: str, feedforward: bool) -> float:
+    """Largest tracking error (rad) of ``joint`` while it closes 1.2 rad in 0.5 s, hand in the air."""
+    from hoisynth.sim.retarget import RobotTrajectory
+    from hoisynth.sim.rollout import ControlConfig, run_trial
+    from hoisynth.sim.scene import SceneConfig, build_scene
+
+    robot = load_robot(robot_name, "right")
+    names = FrameIK(robot, None, IKWeights()).joint_names
+    box = np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (0.0, 0.04)])
+    scene = build_scene({"right": robot}, {"right": names}, box, np.zeros((0, 3), int), 1.0,
+                        SceneConfig())  # fmt: skip
+    T = 16
+    joints = np.zeros((T, len(names)))
+    k = names.index(joint)
+    joints[:, k] = 1.2 * np.clip((np.arange(T) - 2) / 10.0, 0.0, 1.0)
+    zeros = np.zeros((T, len(robot.tips)))
+    track = RobotTrajectory(robot_name, "right", names, joints, np.tile([0.3, 0.3, 0.5], (T, 1)),
+                            np.tile([1.0, 0, 0, 0], (T, 1)), zeros, zeros, np.zeros(T),
+                            np.zeros(T), zeros.astype(bool))  # fmt: skip
+    traj = Retargeting(robot_name, 1.0, 20.0, {"right": track})
+    got = []
+    qadr = scene.hands[0].qpos_joints[k]
+    run_trial(scene, traj, np.zeros(3), np.eye(3), T, 0, 0,
+              ControlConfig(feedforward=feedforward),
+              on_frame=lambda t, d: got.append(d.qpos[qadr]))  # fmt: skip
+    return float(np.abs(np.array(got) - joints[:, k]).max())
+
+
+def test_feedforward_removes_the_shadow_servo_lag():
+    """The Shadow's weak servos (kp 1, damping 0.05) trail a closing finger; the feed-forward
+    of (kv + damping) / kp times the target velocity brings them onto it."""
+    lag = _ramp_lag("shadow", "rh_FFJ3", feedforward=False)
+    fed = _ramp_lag("shadow", "rh_FFJ3", feedforward=True)
+    assert lag > 0.08, lag
+    assert fed < 0.5 * lag, (fed, lag)

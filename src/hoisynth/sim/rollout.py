@@ -12,6 +12,14 @@ two frames, and the grasp controller updates:
   ``min_fingers`` of its fingers touch the object (a single finger pressing pushes a light
   object away before the others arrive).
 
+- velocity feed-forward (``feedforward``): each position servo is commanded the interpolated
+  target plus its lead (kv + joint damping) / kp times the target's velocity, which removes the
+  servo's steady tracking lag (:func:`_leads`; the Shadow's weak servos otherwise trail a
+  grasp's closing by 0.2 rad, so its thumb never reached the object).
+
+Frame t is recorded after the targets have moved from frame t - 1 to frame t (frame 0 after the
+settle), aligned with the reference's frame t.
+
 Domain randomisation per trial: trial 0 is nominal; trial k > 0 scales the object's sliding
 friction and mass (and inertia) by factors drawn uniformly from ``1 +- randomise`` with
 ``numpy.random.default_rng([seed, k])``. Single-threaded MuJoCo with the same inputs is bit-exact,
@@ -44,6 +52,7 @@ class ControlConfig:
     randomise: float = 0.2
     close_to_contact: bool = True
     min_fingers: int = 2
+    feedforward: bool = True
 
 
 @dataclass
@@ -119,6 +128,28 @@ def run_trial(
         m.body_inertia[scene.object_body] = nominal[2]
 
 
+def _leads(m: mujoco.MjModel, hand) -> np.ndarray:  # noqa: ANN001
+    """Per actuator of ``hand``, the velocity feed-forward time (s) of its position servo.
+
+    A position servo with gain kp, velocity gain kv and joint damping b tracks a target moving at
+    v with a steady lag of (kv + b) v / kp; commanding target + (kv + b) / kp * v removes it
+    (the Shadow's servos, kp 0.4-1.5 with b 0.05, lag 0.2 rad on a grasp's closing otherwise).
+    """
+    out = np.zeros(len(hand.actuators))
+    for k, (act, _idx, _coef) in enumerate(hand.actuators):
+        kp = float(m.actuator_gainprm[act, 0])
+        kv = -float(m.actuator_biasprm[act, 2])
+        tid = int(m.actuator_trnid[act, 0])
+        if m.actuator_trntype[act] == mujoco.mjtTrn.mjTRN_JOINT:
+            b = float(m.dof_damping[m.jnt_dofadr[tid]])
+        else:  # tendon: its joints' mean damping
+            adr, num = m.tendon_adr[tid], m.tendon_num[tid]
+            b = float(np.mean([m.dof_damping[m.jnt_dofadr[m.wrap_objid[w]]]
+                               for w in range(adr, adr + num)]))  # fmt: skip
+        out[k] = (kv + b) / kp if kp > 0 else 0.0
+    return out
+
+
 def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale, on_frame) -> TrialRecord:  # noqa: ANN001
     m = scene.model
     d = mujoco.MjData(m)
@@ -148,14 +179,16 @@ def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale, on_frame
     ref_touch = np.stack(ref_touch, 1) if ref_touch else np.zeros((T, 0), bool)
     squeeze = np.zeros(len(slots))
     slot_hand = np.array([k for k, _a in slots], int)
+    leads = [_leads(m, h) if ctl.feedforward else np.zeros(len(h.actuators)) for h in scene.hands]
 
     def set_targets(t0: int, t1: int, a: float) -> None:
-        for h, tr in zip(scene.hands, tracks, strict=True):
+        for h, tr, lead in zip(scene.hands, tracks, leads, strict=True):
             d.mocap_pos[h.mocap] = (1 - a) * tr.root_pos[t0] + a * tr.root_pos[t1]
             d.mocap_quat[h.mocap] = _nlerp(tr.root_quat[t0], tr.root_quat[t1], a)
             q = (1 - a) * tr.joints[t0] + a * tr.joints[t1]
-            for act, idx, coef in h.actuators:
-                d.ctrl[act] = float(np.dot(q[idx], coef))
+            qd = (tr.joints[t1] - tr.joints[t0]) * traj.fps
+            for (act, idx, coef), ld in zip(h.actuators, lead, strict=True):
+                d.ctrl[act] = float(np.dot(q[idx] + ld * qd[idx], coef))
         for s, (_k, acts) in enumerate(slots):
             if squeeze[s]:
                 d.ctrl[acts] += squeeze[s]
@@ -192,10 +225,11 @@ def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale, on_frame
     n_fing = np.zeros(T, int)
     unstable = False
     for t in range(T):
-        t1 = min(t + 1, T - 1)
-        touching = np.zeros(len(slots), bool)
-        for c in range(n_chunks if not unstable else 0):
-            set_targets(t, t1, (c + 1) / n_chunks)
+        # frame t is recorded once the targets have moved from frame t - 1 to frame t (frame 0:
+        # the settled start), so the record is aligned with the reference's frame t
+        t0 = max(t - 1, 0)
+        for c in range(n_chunks if (t > 0 and not unstable) else 0):
+            set_targets(t0, t, (c + 1) / n_chunks)
             mujoco.mj_step(m, d, nstep=chunk)
             hand, table, touching = contacts()
             step = ctl.squeeze_rate * dt_chunk
