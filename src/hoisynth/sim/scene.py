@@ -42,7 +42,7 @@ class SceneConfig:
     noslip_iterations: int = 3
     density: float = 400.0  # kg/m^3 of the real-size object
     mass_range: tuple[float, float] = (0.03, 0.5)
-    friction: float = 1.0
+    friction: float = 2.0  # sliding friction of the object against anything (hand, table)
     table_friction: float = 0.5
     weld_solref: tuple[float, float] = (0.004, 1.0)
 
