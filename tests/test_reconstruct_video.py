@@ -276,3 +276,25 @@ def test_cli_video_end_to_end_with_the_landmarker(tmp_path, hand) -> None:  # no
     assert not (tmp_path / "out2").exists()
     res = CliRunner().invoke(app, ["data", "reconstruct", "--out", str(tmp_path / "out3")])
     assert res.exit_code == 2 and "exactly one of --tracks" in res.output
+
+
+def test_bench_camera_and_table() -> None:
+    from types import SimpleNamespace
+
+    from hoisynth.reconstruct.video_bench import VideoBenchRow, bench_camera, format_video_table
+
+    seq = SimpleNamespace(object_transl=np.array([[0.1, 0.05, 0.0]]))
+    cam = bench_camera(seq)
+    target = np.array([[[0.1, 0.05, 0.08]]])
+    np.testing.assert_allclose(cam.project(target)[0, 0], [320.0, 240.0], atol=1e-9)
+    eye = -cam.world_to_camera[0, :3, :3].T @ cam.world_to_camera[0, :3, 3]
+    np.testing.assert_allclose(np.linalg.norm(eye - target[0, 0]), 0.7)
+    np.testing.assert_allclose(np.degrees(np.arcsin((eye - target[0, 0])[2] / 0.7)), 55.0)
+    row = dict(side="right", frames=10, found=1.0, error_2d_px=2.0, mpjpe_lift=20.0,
+               mpjpe_fit=18.0, mpjpe_fit_root=25.0, object_err_held_cm=1.0, accepted=True,
+               reason="", ms_per_frame=100.0)  # fmt: skip
+    rows = [VideoBenchRow(name="a", grasp_err=1.0, release_err=5.0, **row),
+            VideoBenchRow(name="b", grasp_err=4.0, release_err=0.0, **{**row, "mpjpe_fit": 30.0}),
+            VideoBenchRow(name="c", grasp_err=np.inf, release_err=np.inf, **row)]  # fmt: skip
+    last = format_video_table(rows).splitlines()[-1]
+    assert "| 22.0 |" in last and "33% within +-3 | 33% within +-3" in last and "3/3" in last
