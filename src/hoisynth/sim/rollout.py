@@ -10,7 +10,9 @@ two frames, and the grasp controller updates:
   up to ``squeeze_max``; otherwise it relaxes at the same rate. This is the only feedback; it acts
   through the finger actuators like any controller would. A hand squeezes only while at least
   ``min_fingers`` of its fingers touch the object (a single finger pressing pushes a light
-  object away before the others arrive).
+  object away before the others arrive), or, with ``pair_grasp``, while both simulated hands
+  touch it (a two-hand hold: the other hand opposes; the references of the large two-hand items
+  touch with two fingers per hand, of which often one reaches the object in simulation).
 
 - velocity feed-forward (``feedforward``): each position servo is commanded the interpolated
   target plus its lead (kv + joint damping) / kp times the target's velocity, which removes the
@@ -53,6 +55,7 @@ class ControlConfig:
     close_to_contact: bool = True
     min_fingers: int = 2
     feedforward: bool = True
+    pair_grasp: bool = True
 
 
 @dataclass
@@ -235,7 +238,10 @@ def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale, on_frame
             step = ctl.squeeze_rate * dt_chunk
             # a hand squeezes only once two of its fingers touch: one finger pressing alone
             # pushes a light object away before the others arrive
-            formed = np.bincount(slot_hand[touching], minlength=H) >= ctl.min_fingers
+            count = np.bincount(slot_hand[touching], minlength=H)
+            formed = count >= ctl.min_fingers
+            if ctl.pair_grasp and H > 1 and (count > 0).all():
+                formed |= count > 0  # the object between two hands: each opposes the other
             grow = (touching | ref_touch[t]) & formed[slot_hand]
             squeeze[:] = np.where(
                 grow, np.minimum(squeeze + step, ctl.squeeze_max), np.maximum(squeeze - step, 0)
