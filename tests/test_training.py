@@ -329,3 +329,22 @@ def test_toy_dataset_is_deterministic():
         for k, v in a[i].items():
             assert torch.equal(v, b[i][k])
     assert not torch.equal(a[0]["x"], ToyMotionDataset(seed=6)[0]["x"])
+
+
+def test_two_stage_resume_keeps_each_stage_s_own_settings(tiny_dataset, tmp_path):
+    """``train --preset default --resume`` continues each stage with the config saved in its
+    checkpoint: a stage trained for 4 steps with a small backbone is not trained on to the
+    preset's length (nor loaded into the preset's full-size backbone)."""
+    from hoisynth.training.checkpoint import resolve_checkpoint
+    from hoisynth.training.two_stage import train_two_stage
+
+    small = ["batch_size=2", "progress=false", "ckpt_every=4", "warmup_steps=1",
+             "backbone_overrides.dim=16", "backbone_overrides.ff_dim=32",
+             "backbone_overrides.num_layers=1"]  # fmt: skip
+    out = tmp_path / "run"
+    train_two_stage("default", tiny_dataset, out, [*small, "max_steps=4"])
+    steps = {s: resolve_checkpoint(out / s).name for s in ("grasp", "full")}
+    assert steps == {"grasp": "step_000004", "full": "step_000004"}
+    train_two_stage("default", tiny_dataset, out, ["progress=false"], resume=True)
+    assert {s: resolve_checkpoint(out / s).name for s in ("grasp", "full")} == steps
+    assert (out / "model.json").is_file() and (out / "bps.npz").is_file()

@@ -28,7 +28,7 @@ def train_two_stage(
     resume: bool = False,
 ) -> Path:
     """Train the two stages of ``preset`` on the dataset folder ``data`` into ``out``."""
-    from hoisynth.training.trainer import train_command
+    from hoisynth.training.trainer import CHECKPOINT_SUBDIR, train_command
 
     single = preset in SINGLE_STAGE_PRESETS
     if preset not in TWO_STAGE_PRESETS and not single:
@@ -45,7 +45,12 @@ def train_two_stage(
         stage_overrides = [o for o in overrides if not o.startswith(("grasp.", "full."))]
         stage_overrides += [o.split(".", 1)[1] for o in overrides if o.startswith(f"{stage}.")]
         stage_overrides.append(f"data.path={data}")
-        train_command(None, name, resume and (out / stage).exists(), out / stage, stage_overrides)
+        stage_resume = resume and (out / stage / CHECKPOINT_SUBDIR).is_dir()
+        # A resumed stage continues with the config saved in its checkpoint (its own max_steps,
+        # lr, schedule), not the preset's: a stage trained with other settings (e.g. a
+        # fine-tune of 600 steps) must not be trained on to the preset's length.
+        preset_or_saved = None if stage_resume else name
+        train_command(None, preset_or_saved, stage_resume, out / stage, stage_overrides)
     from hoisynth.geometry.bps import BPSBasis
 
     with np.load(Path(data) / "features" / "bps.npz", allow_pickle=False) as z:
