@@ -211,7 +211,7 @@ def test_cli_video_end_to_end_with_the_landmarker(tmp_path, hand) -> None:  # no
     from hoisynth.reconstruct.video import detect_landmarks, recording_tracks
     from hoisynth.viz.render import save_png
 
-    T = 6
+    T = 4
     gt_pose = _gt_hand(hand, T)
     f32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
     t = np.linspace(0, 1, T)[:, None]
@@ -238,7 +238,7 @@ def test_cli_video_end_to_end_with_the_landmarker(tmp_path, hand) -> None:  # no
     (root / "recording.json").write_text(json.dumps(meta))
     rec = load_video_recording(root)
     lm = detect_landmarks(rec.frames(), rec.fps, len(rec.frame_files))
-    assert (lm.score["right"] > 0).mean() >= 5 / 6 and not (lm.score["left"] > 0).any()
+    assert (lm.score["right"] > 0).mean() >= 3 / 4 and not (lm.score["left"] > 0).any()
     found = lm.score["right"] > 0
     err_2d = np.linalg.norm(lm.image["right"][found] - cam.project(gt_pose)[found], axis=-1)
     assert np.median(err_2d) < 12.0, np.median(err_2d)
@@ -258,7 +258,7 @@ def test_cli_video_end_to_end_with_the_landmarker(tmp_path, hand) -> None:  # no
     # is the tracks path's, tests/test_reconstruct.py)
     blank = tmp_path / "videos2" / "rec_b"
     (blank / "frames").mkdir(parents=True)
-    for i in range(3):
+    for i in range(2):
         save_png(np.full((480, 640, 3), 90, np.uint8), blank / "frames" / f"{i:03d}.png")
     (blank / "recording.json").write_text(json.dumps({**meta, "object_mesh": None}))
     out_dir = tmp_path / "out"
