@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -23,15 +26,22 @@ from hoisynth.reconstruct.layouts import LAYOUTS, get_layout, to_hoisynth
 from hoisynth.reconstruct.tracks import HandKeypoints, TrackFormatError, load_tracks
 from hoisynth.reconstruct.transitions import detect_grasp, detect_release
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from hoisynth.hands.base import HandModel
+
 torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
-def hand():
+def hand() -> HandModel:
     return hands.create("openhand", flat_hand_mean=True)
 
 
-def _pose(hand, go, hp, tr, side="right"):  # noqa: ANN001, ANN202
+def _pose(
+    hand: HandModel, go: ArrayLike, hp: ArrayLike, tr: ArrayLike, side: str = "right"
+) -> np.ndarray:
     t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
     with torch.no_grad():
         return hand(t(go), t(hp), t(tr), side=side, keypoints_only=True).joints.double().numpy()
@@ -56,7 +66,9 @@ def test_fit_recovers_known_pose_from_clean_keypoints(hand) -> None:
     np.testing.assert_array_equal(quick[0].joints, quick[1].joints)
 
 
-def _approach(T: int = 60, stop: int = 30, fps: float = 20.0, still: int = 4):  # noqa: ANN202
+def _approach(
+    T: int = 60, stop: int = 30, fps: float = 20.0, still: int = 4
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """A wrist that reaches (minimum jerk) and stops at frame ``stop``, stays still ``still``
     frames while the fingers close, then lifts; it turns 40 deg about z on the way in. The tips'
     distance to the object is what is left of the reach (plus 4 mm of contact)."""
@@ -132,7 +144,7 @@ def test_object_static_then_carried_rigidly() -> None:
     np.testing.assert_allclose(pos[21:], np.tile(pos[20], (T - 21, 1)))
 
 
-def _moving_hands(T: int, seed: int = 0):  # noqa: ANN202
+def _moving_hands(T: int, seed: int = 0) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
     """Two hands' (T, 21, 3) keypoints moved by one known rigid motion (R_t, d_t) per frame."""
     rng = np.random.default_rng(seed)
     base = {s: rng.normal(0, 0.04, (21, 3)) + off for s, off in
@@ -254,7 +266,9 @@ def _track_arrays(T: int = 6) -> dict:
         (lambda d: d.update(layout=np.array("openpose")), "unknown keypoint layout"),
     ],
 )
-def test_loader_errors_are_one_line(tmp_path, change, message) -> None:  # noqa: ANN001
+def test_loader_errors_are_one_line(
+    tmp_path: Path, change: Callable[[dict[str, np.ndarray]], object], message: str
+) -> None:
     data = _track_arrays()
     change(data)
     path = tmp_path / "t.npz"
@@ -264,7 +278,7 @@ def test_loader_errors_are_one_line(tmp_path, change, message) -> None:  # noqa:
     assert "\n" not in str(info.value)
 
 
-def test_loader_accepts_nan_where_confidence_is_zero(tmp_path) -> None:  # noqa: ANN001
+def test_loader_accepts_nan_where_confidence_is_zero(tmp_path: Path) -> None:
     data = _track_arrays()
     data["keypoints_right"][1, 5] = np.nan
     conf = np.ones((6, 21))
@@ -276,7 +290,7 @@ def test_loader_accepts_nan_where_confidence_is_zero(tmp_path) -> None:  # noqa:
         load_tracks(tmp_path / "missing.npz")
 
 
-def _grasp_tracks(hand) -> dict:  # noqa: ANN001
+def _grasp_tracks(hand: HandModel) -> dict[str, np.ndarray | np.float64]:
     """A right hand that comes down onto a box, holds it while lifting, lets go and leaves
     (1.5 s at 20 fps)."""
     T = 30
@@ -303,7 +317,7 @@ def _grasp_tracks(hand) -> dict:  # noqa: ANN001
     }
 
 
-def test_cli_reconstruct_end_to_end(tmp_path, hand) -> None:  # noqa: ANN001
+def test_cli_reconstruct_end_to_end(tmp_path: Path, hand: HandModel) -> None:
     tracks = tmp_path / "tracks"
     tracks.mkdir()
     np.savez(tracks / "rec_a.npz", **_grasp_tracks(hand))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import json
 import tarfile
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -37,7 +38,7 @@ BOX_V = np.asarray(BOX.vertices) + [0.0, 0.0, 0.05]  # base centre at the origin
 BOX_F = np.asarray(BOX.faces)
 
 
-def _world(up: str):  # noqa: ANN202
+def _world(up: str) -> tuple[np.ndarray, np.ndarray]:
     """A rigid motion hoisynth frame -> a dataset world (``up``: which world axis is up)."""
     yaw = Rotation.from_euler("z", 0.7).as_matrix()
     to_up = np.eye(3) if up == "z" else Rotation.from_euler("x", -90, degrees=True).as_matrix()
@@ -45,7 +46,7 @@ def _world(up: str):  # noqa: ANN202
     return rot, np.array([0.3, -1.1, 0.8])
 
 
-def _scene(T: int = 12, seed: int = 0):  # noqa: ANN202
+def _scene(T: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Hand keypoints near the object, camera above/behind, in hoisynth's frame."""
     rng = np.random.default_rng(seed)
     hand = hands.create("openhand", flat_hand_mean=True)
@@ -59,7 +60,13 @@ def _scene(T: int = 12, seed: int = 0):  # noqa: ANN202
     return kp, camera
 
 
-def _h5(path, kp_world, cam_world, drop=None, text="pick up the box") -> None:  # noqa: ANN001
+def _h5(
+    path: Path,
+    kp_world: np.ndarray,
+    cam_world: np.ndarray,
+    drop: str | None = None,
+    text: str = "pick up the box",
+) -> None:
     T = len(kp_world)
     with h5py.File(path, "w") as f:
         for i, name in enumerate(egodex_joint_names("right")):
@@ -82,7 +89,7 @@ def _h5(path, kp_world, cam_world, drop=None, text="pick up the box") -> None:  
 
 
 @pytest.mark.parametrize("up", ["y", "auto"])
-def test_egodex_keypoints_come_back_in_hoisynth_frame(tmp_path, up) -> None:  # noqa: ANN001
+def test_egodex_keypoints_come_back_in_hoisynth_frame(tmp_path: Path, up: str) -> None:
     kp, cam = _scene()
     rot, t = _world("y")
     path = tmp_path / "basic_pick_place" / "3.hdf5"
@@ -104,7 +111,7 @@ def test_egodex_keypoints_come_back_in_hoisynth_frame(tmp_path, up) -> None:  # 
     np.testing.assert_allclose(back.hands["right"].keypoints[ok], kp[ok], atol=1e-5)
 
 
-def test_egodex_bad_files_are_refused_in_one_line(tmp_path) -> None:  # noqa: ANN001
+def test_egodex_bad_files_are_refused_in_one_line(tmp_path: Path) -> None:
     bad = tmp_path / "x.hdf5"
     with h5py.File(bad, "w") as f:
         f["something"] = np.zeros(3)
@@ -123,10 +130,19 @@ def test_egodex_bad_files_are_refused_in_one_line(tmp_path) -> None:  # noqa: AN
         load_egodex(part, BOX_V, BOX_F, np.eye(4), up="z")
 
 
-def _clip(path, frames, rot, t, betas, thetas, xforms, obj_world) -> None:  # noqa: ANN001
+def _clip(
+    path: Path,
+    frames: int,
+    rot: np.ndarray,
+    t: np.ndarray,
+    betas: np.ndarray,
+    thetas: np.ndarray,
+    xforms: np.ndarray,
+    obj_world: np.ndarray,
+) -> None:
     """Write a HOT3D-Clips-style tar: right hand MANO poses, one object, one camera stream."""
 
-    def add(tar, name, obj) -> None:  # noqa: ANN001
+    def add(tar: tarfile.TarFile, name: str, obj: object) -> None:
         data = json.dumps(obj).encode()
         info = tarfile.TarInfo(name)
         info.size = len(data)
@@ -150,7 +166,7 @@ def _clip(path, frames, rot, t, betas, thetas, xforms, obj_world) -> None:  # no
             add(tar, f"{key}.info.json", {})
 
 
-def test_hot3d_clip_mano_keypoints_and_object_poses(tmp_path) -> None:  # noqa: ANN001
+def test_hot3d_clip_mano_keypoints_and_object_poses(tmp_path: Path) -> None:
     mano = hands.create("mano", write_fake_mano_dir(tmp_path / "mano", seed=3), use_pca=True,
                         num_pca_comps=15, flat_hand_mean=False, dtype=torch.float64)  # fmt: skip
     T = 6
@@ -188,7 +204,7 @@ def test_hot3d_clip_mano_keypoints_and_object_poses(tmp_path) -> None:  # noqa: 
         load_hot3d_clip(path, {5: (BOX_V, BOX_F)}, object_id=9, hand=mano)
 
 
-def test_cli_data_tracks_from_egodex(tmp_path) -> None:  # noqa: ANN001
+def test_cli_data_tracks_from_egodex(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
     from hoisynth.cli import app

@@ -4,6 +4,8 @@ the side clean-up, the recording folder, and the MediaPipe landmarker end to end
 from __future__ import annotations
 
 import json
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -28,17 +30,24 @@ from hoisynth.reconstruct.video import (
 )
 from hoisynth.viz.render import RenderError, render_with_camera
 
+if TYPE_CHECKING:
+    from hoisynth.hands.base import HandModel
+
 torch.set_num_threads(1)
 
 W, H = 320, 240
 
 
 @pytest.fixture(scope="module")
-def hand():
+def hand() -> HandModel:
     return hands.create("openhand", flat_hand_mean=True)
 
 
-def _camera(eye=(0.0, -0.4, 0.5), target=(0.0, 0.0, 0.05), f=300.0) -> Camera:  # noqa: ANN001
+def _camera(
+    eye: tuple[float, float, float] = (0.0, -0.4, 0.5),
+    target: tuple[float, float, float] = (0.0, 0.0, 0.05),
+    f: float = 300.0,
+) -> Camera:
     k = np.array([[f, 0.0, W / 2 + 3.0], [0.0, f * 1.02, H / 2 - 5.0], [0.0, 0.0, 1.0]])
     return Camera(k, look_at(eye, target), W, H)
 
@@ -69,7 +78,7 @@ def test_render_with_camera_puts_a_sphere_where_the_camera_projects_it() -> None
         render_with_camera([], cam.intrinsics, np.diag([1.0, 1.0, -1.0, 1.0]), width=W, height=H)
 
 
-def _gt_hand(hand, T: int = 12):  # noqa: ANN001, ANN202
+def _gt_hand(hand: HandModel, T: int = 12) -> np.ndarray:
     """A right hand moving over the table and closing, (T, 21, 3) keypoints."""
     t = np.linspace(0, 1, T)[:, None]
     go = Rotation.from_euler("xyz", np.c_[0.3 * t, -0.4 + 0.8 * t, 0.2 * t]).as_rotvec()
@@ -99,7 +108,7 @@ def _synthetic_landmarks(cam: Camera, gt: np.ndarray, offset_deg: float, size: f
     return lm
 
 
-def test_lift_recovers_metric_keypoints_from_exact_landmarks(hand) -> None:  # noqa: ANN001
+def test_lift_recovers_metric_keypoints_from_exact_landmarks(hand: HandModel) -> None:
     cam = _camera()
     gt = _gt_hand(hand)
     size = float(hand_size_of(gt).mean())
@@ -144,7 +153,7 @@ def test_lift_recovers_metric_keypoints_from_exact_landmarks(hand) -> None:  # n
     assert e[5] < e[1] < 0.03, e
 
 
-def test_missing_frames_sides_and_stray_detections(hand) -> None:  # noqa: ANN001
+def test_missing_frames_sides_and_stray_detections(hand: HandModel) -> None:
     cam = _camera()
     gt = _gt_hand(hand)
     size = float(hand_size_of(gt).mean())
@@ -169,7 +178,7 @@ def test_missing_frames_sides_and_stray_detections(hand) -> None:  # noqa: ANN00
     assert np.linalg.norm(k.keypoints[ok] - gt[ok], axis=-1).max() < 1e-4
 
 
-def _write_recording(root, hand, frames: int = 2, **change):  # noqa: ANN001, ANN202
+def _write_recording(root: Path, hand: HandModel, frames: int = 2, **change: object) -> Path:
     cam = _camera()
     (root / "frames").mkdir(parents=True)
     for t in range(frames):
@@ -196,14 +205,16 @@ def _write_recording(root, hand, frames: int = 2, **change):  # noqa: ANN001, AN
         ({"hand_size": 0}, "hand_size"),
     ],
 )
-def test_bad_recordings_are_refused_in_one_line(tmp_path, hand, change, message) -> None:  # noqa: ANN001
+def test_bad_recordings_are_refused_in_one_line(
+    tmp_path: Path, hand: HandModel, change: dict[str, object], message: str
+) -> None:
     root = _write_recording(tmp_path / "rec", hand, **change)
     with pytest.raises(VideoError, match=message) as err:
         load_video_recording(root)
     assert "\n" not in str(err.value)
 
 
-def test_cli_video_end_to_end_with_the_landmarker(tmp_path, hand) -> None:  # noqa: ANN001
+def test_cli_video_end_to_end_with_the_landmarker(tmp_path: Path, hand: HandModel) -> None:
     """Rendered frames of a hand seen by a known camera -> MediaPipe -> lifted 3D keypoints,
     through ``data reconstruct --video``. Measured here: 2D landmarks 5-11 px from the true
     keypoints' projections, the lifted hand's shape (centred) 14-24 mm and its position 3 mm

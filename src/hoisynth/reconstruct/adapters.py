@@ -41,12 +41,16 @@ import os
 import tarfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hoisynth.errors import HoisynthError
 from hoisynth.reconstruct.tracks import SIDES, HandKeypoints, TrackSequence
+
+if TYPE_CHECKING:
+    from hoisynth.hands.base import HandModel
 
 __all__ = [
     "EGODEX_JOINTS",
@@ -235,7 +239,7 @@ def load_egodex(
     )  # fmt: skip
 
 
-def _egodex_text(attrs) -> str:  # noqa: ANN001 - h5py AttributeManager
+def _egodex_text(attrs: Mapping[str, Any]) -> str:  # an h5py AttributeManager
     def get(key: str) -> str:
         v = attrs.get(key, "")
         return v.decode("utf-8") if isinstance(v, bytes) else str(v)
@@ -258,7 +262,7 @@ def _quat_wxyz_matrix(q: list[float]) -> np.ndarray:
     return Rotation.from_quat([x, y, z, w]).as_matrix()
 
 
-def _read_json(tar: tarfile.TarFile, name: str, where: Path):  # noqa: ANN202
+def _read_json(tar: tarfile.TarFile, name: str, where: Path) -> Any:
     try:
         member = tar.extractfile(name)
     except KeyError:
@@ -279,7 +283,7 @@ def load_hot3d_clip(
     *,
     object_id: int | None = None,
     mano_dir: str | os.PathLike[str] | None = None,
-    hand=None,  # noqa: ANN001 - a MANO HandModel (use_pca=True, 15 comps, flat_hand_mean=False)
+    hand: HandModel | None = None,  # MANO, use_pca=True, 15 comps, flat_hand_mean=False
     up: str = "auto",
     fps: float = HOT3D_FPS,
 ) -> TrackSequence:
@@ -439,7 +443,7 @@ def convert_to_tracks(
                                    "object_models (obj_<id>.glb)")  # fmt: skip
             models = Path(object_mesh)
 
-            def mesh_of(bop: int, models: Path = models):  # noqa: ANN202
+            def mesh_of(bop: int, models: Path = models) -> tuple[np.ndarray, np.ndarray] | None:
                 for ext in (".glb", ".ply", ".obj"):
                     if (models / f"obj_{bop:06d}{ext}").is_file():
                         m = ObjectMesh.load(models / f"obj_{bop:06d}{ext}")

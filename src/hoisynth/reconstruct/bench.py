@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from hoisynth.data.sequence import HOISequence
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.reconstruct.pipeline import ReconstructConfig, reconstruct
 from hoisynth.reconstruct.tracks import HandKeypoints, TrackSequence
+
+if TYPE_CHECKING:
+    from hoisynth.hands.base import HandModel
 
 __all__ = [
     "BenchRow",
@@ -47,7 +51,9 @@ def baseline_config() -> ReconstructConfig:
     )
 
 
-def tracks_from_sequence(seq: HOISequence, hand, noise_m: float, seed: int) -> TrackSequence:  # noqa: ANN001
+def tracks_from_sequence(
+    seq: HOISequence, hand: HandModel, noise_m: float, seed: int
+) -> TrackSequence:
     """Tracks of ``seq``'s present hands: its keypoints plus N(0, noise_m^2) per axis."""
     rng = np.random.default_rng(seed)
     outs = seq.hand_outputs(hand, keypoints_only=True)

@@ -12,18 +12,26 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from hoisynth._io import atomic_write_text
 from hoisynth.data.index import DatasetIndex, IndexRecord
 from hoisynth.errors import HoisynthError
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.reconstruct.pipeline import ReconstructConfig, Reconstruction, reconstruct
-from hoisynth.reconstruct.tracks import load_tracks
+from hoisynth.reconstruct.tracks import TrackSequence, load_tracks
+
+if TYPE_CHECKING:
+    from hoisynth.hands.base import HandModel
+    from hoisynth.reconstruct.video import VideoRecording
 
 __all__ = ["reconstruct_folder", "reconstruct_video_folder"]
 
+#: ``make_tracks()`` of a job: (tracks or None, report entries; ``reason`` when None).
+_MakeTracks = Callable[[], tuple[TrackSequence | None, dict[str, Any]]]
 
-def _mesh_for(tracks, mesh: ObjectMesh | None) -> ObjectMesh:  # noqa: ANN001
+
+def _mesh_for(tracks: TrackSequence, mesh: ObjectMesh | None) -> ObjectMesh:
     if tracks.object_vertices is not None:
         return ObjectMesh(tracks.object_vertices, tracks.object_faces, name=tracks.object_name)
     if mesh is None:
@@ -34,7 +42,7 @@ def _mesh_for(tracks, mesh: ObjectMesh | None) -> ObjectMesh:  # noqa: ANN001
 def reconstruct_folder(
     tracks_dir: str | Path,
     out_dir: str | Path,
-    hand,  # noqa: ANN001 - HandModel (flat_hand_mean=True)
+    hand: HandModel,  # flat_hand_mean=True
     mesh: ObjectMesh | None = None,
     config: ReconstructConfig = ReconstructConfig(),
     progress: Callable[[Reconstruction], None] | None = None,
@@ -56,7 +64,7 @@ def reconstruct_folder(
 def reconstruct_video_folder(
     video_dir: str | Path,
     out_dir: str | Path,
-    hand,  # noqa: ANN001 - HandModel (flat_hand_mean=True)
+    hand: HandModel,  # flat_hand_mean=True
     mesh: ObjectMesh | None = None,
     config: ReconstructConfig = ReconstructConfig(),
     progress: Callable[[Reconstruction], None] | None = None,
@@ -88,8 +96,8 @@ def reconstruct_video_folder(
             meshes.append(mesh)
     model = landmarker_model_path(model_path)
 
-    def job(r):  # noqa: ANN001, ANN202
-        def run():  # noqa: ANN202
+    def job(r: VideoRecording) -> _MakeTracks:
+        def run() -> tuple[TrackSequence | None, dict[str, Any]]:
             lm = detect_landmarks(r.frames(), r.fps, len(r.frame_files), model)
             try:
                 tracks, dropped = recording_tracks(r, lm, hand)
@@ -110,7 +118,14 @@ def _check_out(out: Path) -> None:
         raise HoisynthError(f"{out} already holds a dataset (index.json); pass an empty --out")
 
 
-def _reconstruct_jobs(jobs, out: Path, hand, config, progress, fps: float) -> list[Reconstruction]:  # noqa: ANN001
+def _reconstruct_jobs(
+    jobs: list[tuple[str, _MakeTracks, ObjectMesh]],
+    out: Path,
+    hand: HandModel,
+    config: ReconstructConfig,
+    progress: Callable[[Reconstruction], None] | None,
+    fps: float,
+) -> list[Reconstruction]:
     """Run (name, make_tracks, mesh) jobs: ``make_tracks()`` gives (tracks or None, report
     entries; ``reason`` when None); write the accepted sequences, the index and the report."""
     results, records, report = [], [], []

@@ -44,6 +44,7 @@ import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.ndimage import median_filter
@@ -51,6 +52,9 @@ from scipy.ndimage import median_filter
 from hoisynth.errors import HoisynthError
 from hoisynth.reconstruct.fit import PALM_KEYPOINTS, kabsch
 from hoisynth.reconstruct.tracks import SIDES, HandKeypoints, TrackSequence
+
+if TYPE_CHECKING:
+    from hoisynth.hands.base import HandModel
 
 __all__ = [
     "Camera",
@@ -569,7 +573,7 @@ def find_recordings(folder: str | os.PathLike[str]) -> list[Path]:
     return found
 
 
-def rest_keypoints(hand, side: str = "right", size: float | None = None) -> np.ndarray:  # noqa: ANN001
+def rest_keypoints(hand: HandModel, side: str = "right", size: float | None = None) -> np.ndarray:
     """(21, 3) the hand model's flat-hand keypoints (scale 1), scaled to total bone length
     ``size`` when given."""
     import torch
@@ -581,7 +585,7 @@ def rest_keypoints(hand, side: str = "right", size: float | None = None) -> np.n
     return j if size is None else j * (size / float(hand_size_of(j)))
 
 
-def model_hand_size(hand, side: str = "right") -> float:  # noqa: ANN001 - HandModel
+def model_hand_size(hand: HandModel, side: str = "right") -> float:
     """The hand model's :func:`hand_size_of` (flat hand, scale 1)."""
     return float(hand_size_of(rest_keypoints(hand, side)))
 
@@ -589,9 +593,9 @@ def model_hand_size(hand, side: str = "right") -> float:  # noqa: ANN001 - HandM
 def recording_tracks(
     rec: VideoRecording,
     landmarks: Landmarks,
-    hand,
+    hand: HandModel,
     hand_size: float | None = None,
-    **lift: object,  # noqa: ANN001
+    **lift: object,
 ) -> tuple[TrackSequence, dict[str, str]]:
     """The recording's tracks from its landmarks (and which sides were left out, why), lifted
     with ``hand``'s rigid palm at ``hand_size`` (default the recording's, else the model's);

@@ -19,11 +19,16 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hoisynth.data.sequence import HOISequence
 from hoisynth.reconstruct.video import Camera, Landmarks, look_at
+
+if TYPE_CHECKING:
+    from hoisynth.hands.base import HandModel
+    from hoisynth.reconstruct.pipeline import ReconstructConfig
 
 __all__ = [
     "VideoBenchRow",
@@ -50,9 +55,9 @@ def bench_camera(
 
 def render_frames(
     seq: HOISequence,
-    hand,
+    hand: HandModel,
     camera: Camera,
-    sides: tuple[str, ...],  # noqa: ANN001
+    sides: tuple[str, ...],
 ) -> Iterator[np.ndarray]:
     """The sequence's frames seen by ``camera`` (fixed), with the hands ``sides`` only."""
     from hoisynth.viz import scene as S
@@ -72,7 +77,7 @@ def render_frames(
 
 
 def write_recording(
-    seq: HOISequence, out: str | os.PathLike[str], hand, camera: Camera,  # noqa: ANN001
+    seq: HOISequence, out: str | os.PathLike[str], hand: HandModel, camera: Camera,
     sides: tuple[str, ...],
 ) -> Path:  # fmt: skip
     """Write the rendered frames and ``recording.json`` of ``seq`` (a video recording folder
@@ -126,7 +131,8 @@ def single_hand_sequences(sequences: list[HOISequence]) -> list[HOISequence]:
 
 
 def run_video_benchmark(
-    sequences: list[HOISequence], config=None, landmarks_cache: str | Path | None = None,  # noqa: ANN001
+    sequences: list[HOISequence], config: ReconstructConfig | None = None,
+    landmarks_cache: str | Path | None = None,
 ) -> list[VideoBenchRow]:  # fmt: skip
     """Render, detect, lift and reconstruct every single-hand sequence (module docstring).
 
