@@ -5,10 +5,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hoisynth.errors import HoisynthError
+
+if TYPE_CHECKING:
+    from hoisynth.sim.simulate import SimResult
 
 __all__ = ["BenchRow", "format_bench", "run_bench"]
 
@@ -73,7 +77,7 @@ def run_bench(
     return rows
 
 
-def _row(robot, kind, results, secs) -> BenchRow:  # noqa: ANN001
+def _row(robot: str, kind: str, results: list[SimResult], secs: list[float]) -> BenchRow:
     def mean(values: list[float]) -> float:
         vals = [v for v in values if v == v]
         return float(np.mean(vals)) if vals else float("nan")

@@ -17,11 +17,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hoisynth.data.sequence import HOISequence
 from hoisynth.errors import HoisynthError
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = ["FingerContacts", "HumanMotion", "human_motion", "load_sequence"]
 
@@ -177,9 +181,9 @@ def human_motion(
     return motion
 
 
-def _finger_contacts(  # noqa: ANN001
+def _finger_contacts(
     motion: HumanMotion,
-    mesh,
+    mesh: trimesh.Trimesh,
     vertices: np.ndarray,
     weights: np.ndarray,
     reach: float = 0.03,

@@ -38,7 +38,7 @@ import numpy as np
 
 from hoisynth.sim.ik import quat_of
 from hoisynth.sim.retarget import Retargeting
-from hoisynth.sim.scene import Scene
+from hoisynth.sim.scene import HandHandles, Scene
 
 __all__ = ["ControlConfig", "TrialRecord", "run_trial", "trial_factors"]
 
@@ -131,7 +131,7 @@ def run_trial(
         m.body_inertia[scene.object_body] = nominal[2]
 
 
-def _leads(m: mujoco.MjModel, hand) -> np.ndarray:  # noqa: ANN001
+def _leads(m: mujoco.MjModel, hand: HandHandles) -> np.ndarray:
     """Per actuator of ``hand``, the velocity feed-forward time (s) of its position servo.
 
     A position servo with gain kp, velocity gain kv and joint damping b tracks a target moving at
@@ -153,7 +153,17 @@ def _leads(m: mujoco.MjModel, hand) -> np.ndarray:  # noqa: ANN001
     return out
 
 
-def _run(scene, traj, object_pos0, object_rot0, T, ctl, fscale, mscale, on_frame) -> TrialRecord:  # noqa: ANN001
+def _run(
+    scene: Scene,
+    traj: Retargeting,
+    object_pos0: np.ndarray,
+    object_rot0: np.ndarray,
+    T: int,
+    ctl: ControlConfig,
+    fscale: float,
+    mscale: float,
+    on_frame: Callable[[int, mujoco.MjData], None] | None,
+) -> TrialRecord:
     m = scene.model
     d = mujoco.MjData(m)
     H = len(scene.hands)

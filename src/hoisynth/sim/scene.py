@@ -180,7 +180,14 @@ def build_scene(
     )
 
 
-def _handles(m, side, robot: RobotHand, names, geom_kind, kind) -> HandHandles:  # noqa: ANN001
+def _handles(
+    m: mujoco.MjModel,
+    side: str,
+    robot: RobotHand,
+    names: list[str],
+    geom_kind: np.ndarray,
+    kind: int,
+) -> HandHandles:
     pre = f"{side}/"
     index = {n: i for i, n in enumerate(names)}
     bodies = [b for b in range(m.nbody) if m.body(b).name.startswith(pre)]

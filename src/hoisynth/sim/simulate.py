@@ -60,7 +60,7 @@ class SimResult:
     def as_dict(self) -> dict:
         """Plain JSON-ready dict (nan becomes None)."""
 
-        def clean(x):  # noqa: ANN001, ANN202
+        def clean(x: object) -> object:
             if isinstance(x, float) and x != x:
                 return None
             if isinstance(x, dict):
