@@ -92,6 +92,9 @@ def test_benchmark_table_ground_truth_scores_what_it_should(
         reference_items=6,
         eval=EvalConfig(physical=PhysicalConfig(frame_stride=10)),
         feature_repetitions=2,
+        # The motion-text evaluator's columns have their own test
+        # (test_eval_motion_text.py::test_shipped_evaluator_in_the_benchmark_and_eval).
+        evaluator=None,
     )
     report = run_benchmark(tiny_dataset, models, cfg, progress=False)
     assert list(report.rows) == ["ground truth", "two-stage", "two-stage guided", "single"]
