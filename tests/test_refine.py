@@ -122,14 +122,7 @@ def test_object_let_go_in_the_air_is_carried_down_and_stays(held_sequence) -> No
     for side, track in seq.hands.items():
         tr = np.asarray(track.transl, np.float64).copy()
         tr[cut:] += [0.0, -0.25, 0.2]  # both hands leave at once
-        hands[side] = HandTrack(
-            track.global_orient,
-            track.hand_pose,
-            tr.astype(np.float32),
-            track.betas,
-            track.scale,
-            track.present,
-        )
+        hands[side] = replace(track, transl=tr.astype(np.float32))
     dropped = replace(seq, hands=hands)
     out = refine_contacts(dropped, mesh, hand, int(seq.labels["grasp_frame"]))
     dist = {}

@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from hoisynth.data.sequence import HandTrack, HOISequence
+from hoisynth.data.sequence import HOISequence
 from hoisynth.geometry.mesh import ObjectMesh
 from hoisynth.geometry.rotations import axis_angle_to_matrix
 from hoisynth.geometry.smoothing import gaussian_smooth
@@ -36,14 +36,7 @@ def postprocess(
         transl = np.asarray(track.transl, np.float64)
         if sigma > 0:
             transl = gaussian_smooth(transl, sigma, axis=0)
-        hands[side] = HandTrack(
-            track.global_orient,
-            track.hand_pose,
-            transl.astype(np.float32),
-            track.betas,
-            track.scale,
-            track.present,
-        )
+        hands[side] = replace(track, transl=transl.astype(np.float32))
     return replace(
         seq,
         object_transl=obj_t.astype(np.float32),
