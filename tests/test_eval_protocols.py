@@ -221,21 +221,27 @@ def test_diffh2o_protocol_within_5_percent_of_exact_on_fixture(two_hand_fixture)
     rot, transl = seq.object_rotations()[frames], np.asarray(seq.object_transl)[frames]
     with torch.no_grad():
         outs = seq.hand_outputs(hand, frames=frames)
-    iv_sum, id_sum = 0.0, 0.0
+    iv_sum, id_sum, cr_hands = 0.0, 0.0, []
     for out in outs.values():
         hv, hf = out.vertices.double().numpy(), out.faces.numpy()
-        vols, depths = [], []
+        vols, depths, ratios = [], [], []
         for k in range(len(frames)):
             ov = np.asarray(tm.vertices) @ rot[k].T + transl[k]
             vols.append((_manifold(hv[k], hf) ^ _manifold(ov, tm.faces)).volume() * 1e6)
-            box = np.all((hv[k] >= ov.min(0)) & (hv[k] <= ov.max(0)), axis=1)
-            sd = trimesh.proximity.signed_distance(trimesh.Trimesh(ov, tm.faces), hv[k][box])
+            # Vertices outside the object's box grown by 6 mm are farther than 5 mm.
+            near = np.all((hv[k] >= ov.min(0) - 0.006) & (hv[k] <= ov.max(0) + 0.006), axis=1)
+            sd = trimesh.proximity.signed_distance(trimesh.Trimesh(ov, tm.faces), hv[k][near])
             depths.append(max(0.0, float(sd.max(initial=0.0))) * 1e3)  # positive inside
+            # CR: unsigned distance < 5 mm, counted on the frames with a penetrating vertex.
+            if (sd > 0).any():
+                ratios.append(float((np.abs(sd) < 0.005).sum()) / hv.shape[1])
         iv_sum += np.mean(vols)
         id_sum += np.mean(depths)
-    assert iv_sum > 0.5 and id_sum > 1.0  # the fixture does penetrate
+        cr_hands.append(float(np.mean(ratios)) if ratios else 0.0)
+    assert iv_sum > 0.5 and id_sum > 1.0 and min(cr_hands) > 0.01  # the fixture does penetrate
     assert values["diffh2o_iv_cm3"] == pytest.approx(iv_sum, rel=0.05)
     assert values["diffh2o_id_mm"] == pytest.approx(id_sum, rel=0.05)
+    assert values["diffh2o_cr"] == pytest.approx(np.mean(cr_hands), rel=0.05)
     # FlowHOI = hoisynth's per-hand definitions on every frame, in its units, mean over hands.
     cfg = P.PhysicalConfig()
     values = Q.protocol_metrics(seq, hand, ["flowhoi"], cfg)
