@@ -369,3 +369,25 @@ def test_contact_score_shape_change_and_contact_hypotheses() -> None:
     np.testing.assert_allclose(m.offsets["left"], [0, 0.02, 0])
     np.testing.assert_allclose(m.offset, [0.005, 0.01, 0])
     assert not m.hypotheses_met and m.penetration_after == 0.004
+
+
+def test_bench_fit_cache_reuses_only_fits_of_the_same_tracks(tmp_path: Path, hand) -> None:
+    from dataclasses import replace
+
+    from hoisynth.reconstruct.bench import cached_fits
+    from hoisynth.reconstruct.tracks import TrackSequence
+
+    kp = _pose(hand, np.zeros((3, 3)), np.zeros((3, 45)), np.zeros((3, 3)))
+    tracks = TrackSequence(fps=20.0, hands={"right": HandKeypoints(kp, np.ones(kp.shape[:2]))},
+                           object_initial_transl=np.zeros(3), object_initial_orient=np.zeros(3))  # fmt: skip
+    cfg, path = FitConfig(steps=3), tmp_path / "fits" / "000_10mm.npz"
+    first = cached_fits(path, tracks, hand, cfg)["right"]
+    again = cached_fits(path, tracks, hand, cfg)["right"]  # read back, not refitted
+    for name in ("global_orient", "hand_pose", "transl", "joints", "error", "valid"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
+    assert again.scale == first.scale
+    moved = replace(tracks, hands={"right": HandKeypoints(kp + 0.05, np.ones(kp.shape[:2]))})
+    refit = cached_fits(path, moved, hand, cfg)["right"]  # other keypoints: fitted anew
+    assert np.abs(refit.joints - first.joints).max() > 0.04
+    longer = cached_fits(path, moved, hand, FitConfig(steps=4))["right"]  # other settings too
+    assert not np.array_equal(longer.joints, refit.joints)

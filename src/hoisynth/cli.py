@@ -234,6 +234,9 @@ def bench_reconstruct(
     landmarks_cache: Annotated[
         Path | None, typer.Option(help="--video: keep/reuse the landmarks in this folder.")
     ] = None,
+    fit_cache: Annotated[
+        Path | None, typer.Option(help="Keep/reuse the hand fits in this folder (tracks).")
+    ] = None,
 ) -> None:
     """Reconstruct noisy tracks (or rendered videos) of ground-truth sequences against truth."""
     from hoisynth.reconstruct.bench import (
@@ -267,7 +270,8 @@ def bench_reconstruct(
     seqs = load_sequences(data, num)
     if not seqs:
         raise HoisynthError(f"--data {data} holds no sequences; run hoisynth data synth first")
-    typer.echo(format_table(run_reconstruct_benchmark(seqs, levels, seed=seed, config=config)))
+    rows = run_reconstruct_benchmark(seqs, levels, seed=seed, config=config, fit_cache=fit_cache)
+    typer.echo(format_table(rows))
 
 
 @bench_app.command("sampling")

@@ -15,6 +15,7 @@ alignment offset on the object, the paper's contact hypotheses): ``hoisynth benc
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -23,6 +24,7 @@ import numpy as np
 
 from hoisynth.data.sequence import HOISequence
 from hoisynth.geometry.mesh import ObjectMesh
+from hoisynth.reconstruct.fit import FitConfig, HandFit, fit_hand
 from hoisynth.reconstruct.pipeline import ReconstructConfig, reconstruct
 from hoisynth.reconstruct.tracks import HandKeypoints, TrackSequence
 
@@ -32,6 +34,7 @@ if TYPE_CHECKING:
 __all__ = [
     "BenchRow",
     "baseline_config",
+    "cached_fits",
     "format_table",
     "run_reconstruct_benchmark",
     "tracks_from_sequence",
@@ -94,9 +97,13 @@ class BenchRow:
 
 def run_reconstruct_benchmark(
     sequences: list[HOISequence], noise_mm: list[float], seed: int = 0,
-    config: ReconstructConfig = ReconstructConfig(),
+    config: ReconstructConfig = ReconstructConfig(), fit_cache: str | Path | None = None,
 ) -> list[BenchRow]:  # fmt: skip
-    """Reconstruct every sequence at every noise level."""
+    """Reconstruct every sequence at every noise level.
+
+    ``fit_cache``: a folder where the hand fits are kept (:func:`cached_fits`) and reused, so
+    that a change of the transition rule, alignment or filters is re-measured without refitting.
+    """
     import time
 
     from tqdm import tqdm
@@ -119,7 +126,11 @@ def run_reconstruct_benchmark(
         bar = tqdm(prepared, desc=f"reconstruct {noise:g} mm", unit="seq", leave=False)
         for i, (seq, mesh, sdf, gt_q) in enumerate(bar):
             tracks = tracks_from_sequence(seq, hand, noise / 1000.0, seed + 1000 * k + i)
-            rec = reconstruct(tracks, mesh, hand, config, sdf=sdf.double())
+            fits = None
+            if fit_cache is not None:
+                fits = cached_fits(Path(fit_cache) / f"{i:03d}_{noise:g}mm.npz", tracks, hand,
+                                   config.fit)  # fmt: skip
+            rec = reconstruct(tracks, mesh, hand, config, sdf=sdf.double(), fits=fits)
             accepted += int(rec.accepted)
             gt = seq.hand_outputs(hand, keypoints_only=True)
             for s, f in rec.fits.items():
@@ -169,6 +180,42 @@ def run_reconstruct_benchmark(
             seconds_per_seq=(time.perf_counter() - t0) / max(1, len(prepared)),
         ))  # fmt: skip
     return rows
+
+
+_FIT_FIELDS = ("global_orient", "hand_pose", "transl", "joints", "error", "valid")
+
+
+def _fit_key(tracks: TrackSequence, config: FitConfig) -> str:
+    """What a cached fit was made from: the fit settings and the tracks' keypoints."""
+    h = hashlib.sha256(repr(config).encode())
+    for side in sorted(tracks.hands):
+        h.update(side.encode())
+        h.update(np.ascontiguousarray(tracks.hands[side].keypoints, np.float64).tobytes())
+        h.update(np.ascontiguousarray(tracks.hands[side].confidence, np.float64).tobytes())
+    return h.hexdigest()
+
+
+def cached_fits(
+    path: str | Path, tracks: TrackSequence, hand: HandModel, config: FitConfig
+) -> dict[str, HandFit]:
+    """The hand fits of ``tracks`` from ``path`` (.npz) when it holds fits of exactly these
+    keypoints with these settings, else fitted now and written there (atomically)."""
+    from hoisynth._io import atomic_save_npz
+
+    path, key = Path(path), _fit_key(tracks, config)
+    if path.is_file():
+        with np.load(path) as d:
+            if str(d["key"]) == key:
+                return {s: HandFit(**{f: d[f"{s}_{f}"] for f in _FIT_FIELDS},
+                                   scale=float(d[f"{s}_scale"])) for s in tracks.hands}  # fmt: skip
+    fits = {s: fit_hand(hand, s, h, config) for s, h in tracks.hands.items()}
+    arrays: dict[str, np.ndarray] = {"key": np.array(key)}
+    for s, f in fits.items():
+        arrays.update({f"{s}_{n}": np.asarray(getattr(f, n)) for n in _FIT_FIELDS})
+        arrays[f"{s}_scale"] = np.float64(f.scale)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_save_npz(path, **arrays)
+    return fits
 
 
 def format_table(rows: list[BenchRow]) -> str:

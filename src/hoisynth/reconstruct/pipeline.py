@@ -164,6 +164,7 @@ def reconstruct(
     hand: HandModel,
     config: ReconstructConfig = ReconstructConfig(),
     sdf: SDFGrid | None = None,
+    fits: dict[str, HandFit] | None = None,
 ) -> Reconstruction:
     """Reconstruct one recording (see the package docstring for the steps).
 
@@ -172,6 +173,8 @@ def reconstruct(
         mesh: the object mesh (object frame).
         hand: hand model built with ``flat_hand_mean=True`` (``hoisynth.hands.create``).
         sdf: the object's SDF grid (built from ``mesh`` when None).
+        fits: side -> the hand fit of these tracks with ``config.fit`` when already made
+            (``hoisynth bench reconstruct --fit-cache``); fitted here when None.
     """
     T, fps, flt = tracks.num_frames, tracks.fps, config.filters
     info: dict[str, Any] = {}
@@ -187,7 +190,11 @@ def reconstruct(
             return reject(f"{side} hand: {missing:.0%} of frames have fewer than "
                           f"{flt.min_keypoints} confident keypoints (max "
                           f"{flt.max_missing_fraction:.0%})")  # fmt: skip
-    fits = {s: fit_hand(hand, s, h, config.fit) for s, h in tracks.hands.items()}
+    if fits is None:
+        fits = {s: fit_hand(hand, s, h, config.fit) for s, h in tracks.hands.items()}
+    elif set(fits) != set(tracks.hands):
+        raise HoisynthError(f"fits are given for {sorted(fits)} but the tracks have "
+                            f"{sorted(tracks.hands)}; give one fit per tracked hand")  # fmt: skip
     for s, f in fits.items():
         err = float(np.nanmedian(f.error))
         info[f"fit_error_{s}"] = round(err, 5)
