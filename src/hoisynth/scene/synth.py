@@ -146,7 +146,9 @@ def compose_in_scene(
 ) -> HOISequence:
     """One sequence in a sampled scene (see the module docstring). ``compose`` is the
     generator's ``compose_sequence(spec, obj, grasps, kin, config, planner=None)``."""
-    cfg = scene_config or SceneSynthConfig()
+    cfg = scene_config or SceneSynthConfig(
+        goal_prob=float(getattr(config, "scene_goal_prob", SceneSynthConfig.goal_prob))
+    )
     local = np.asarray(obj.mesh.vertices, float)
     checks: list[dict[str, Any]] = []
     for attempt in range(cfg.tries):

@@ -86,6 +86,10 @@ class SynthConfig:
     #: a dataset folder (or its grasps.npz) whose grasps to reuse instead of synthesising them
     #: (the slow half of generation; grasps depend only on the objects and the grasp settings).
     grasps_from: str | None = None
+    #: with ``scenes``: the chance that a lift-and-place sequence becomes a goal placement
+    scene_goal_prob: float = 0.6
+    #: restrict the drawn actions to these classes (None: all of ``ACTIONS``)
+    actions: list[str] | None = None
 
 
 @dataclass
@@ -414,6 +418,10 @@ def draw_specs(config: SynthConfig) -> list[SequenceSpec]:
     pools = {
         part: [n for n in split[part] if names is None or n in names] for part in ("train", "test")
     }
+    actions = tuple(config.actions) if config.actions else ACTIONS
+    unknown = sorted(set(actions) - set(ACTIONS))
+    if unknown:
+        raise HoisynthError(f"unknown actions {unknown}; choose from {', '.join(ACTIONS)}")
     rng = np.random.default_rng(config.seed)
     specs = []
     for part, count in (("train", config.num_train), ("test", config.num_test)):
@@ -424,7 +432,7 @@ def draw_specs(config: SynthConfig) -> list[SequenceSpec]:
         for i in range(count):
             name = str(pools[part][int(rng.integers(len(pools[part])))])
             obj = builtin_object(name)
-            action = str(rng.choice(ACTIONS))
+            action = str(rng.choice(actions))
             if obj.two_handed:
                 hands = "both"
                 if action == "pass":
