@@ -24,6 +24,10 @@ BACKBONE_CLASSES: dict[str, tuple[type[nn.Module], type]] = {
     "dit": (DiT, DiTConfig),
 }
 
+#: Backbone kinds defined in higher layers (e.g. ``scene_dit`` in :mod:`hoisynth.scene.model`):
+#: kind -> ``builder(spec) -> module``, registered by the module that defines them.
+SPEC_BUILDERS: dict[str, Any] = {}
+
 _DIFFH2O_INTERACTION = {"base_channels": 512, "channel_mults": (2, 2, 2, 2), "emb_dim": 512}
 
 # name -> (kind, config fields other than the data dims)
@@ -123,8 +127,17 @@ def build_backbone(
     return _make(kind, fields)
 
 
+def register_backbone_kind(kind: str, builder: Any) -> None:
+    """Let :func:`build_backbone_from_spec` rebuild networks of ``kind`` with
+    ``builder(spec)``; such a network describes itself with a ``backbone_spec()`` method."""
+    SPEC_BUILDERS[kind] = builder
+
+
 def backbone_spec(net: nn.Module) -> dict[str, Any]:
     """JSON-able ``{"kind": ..., "config": {...}}`` that rebuilds ``net``'s architecture."""
+    own = getattr(net, "backbone_spec", None)
+    if callable(own):  # a kind registered from a higher layer
+        return own()
     kind = getattr(net, "kind", None)
     if kind not in BACKBONE_CLASSES:
         raise ModelConfigError(
@@ -140,6 +153,13 @@ def backbone_spec(net: nn.Module) -> dict[str, Any]:
 def build_backbone_from_spec(spec: dict[str, Any]) -> nn.Module:
     """Inverse of :func:`backbone_spec` (weights are loaded separately)."""
     kind = spec.get("kind") if isinstance(spec, dict) else None
+    if kind in SPEC_BUILDERS and isinstance(spec.get("config"), dict):
+        return SPEC_BUILDERS[kind](spec)
+    if kind == "scene_dit":
+        raise ModelConfigError(
+            "this checkpoint is a scene-conditioned model (scene_dit); import hoisynth.scene "
+            "before loading it"
+        )
     if kind not in BACKBONE_CLASSES or not isinstance(spec.get("config"), dict):
         raise ModelConfigError(
             f"backbone spec {spec!r} is invalid; expected {{'kind': one of "

@@ -269,12 +269,21 @@ class HOIPipeline:
         seed: int = 0,
         config: GenerationConfig | None = None,
         grasp_reference: GraspReference | None = None,
+        scene: Any = None,
     ) -> StageOutputs:
-        """Run both stages; return raw (de-normalised) features of each (see :class:`StageOutputs`)."""
+        """Run both stages; return raw (de-normalised) features of each (see :class:`StageOutputs`).
+
+        ``scene``: the encoder input of one scene (a ``hoisynth.scene`` ``SceneBatch``) for a
+        model whose interaction stage takes a scene; refused for a model without one."""
         cfg = config or GenerationConfig()
         text = check_prompt(text)
         if not 1 <= num_samples <= 256:
             raise PipelineError(f"num_samples must be between 1 and 256, got {num_samples}")
+        if scene is not None and not self.full.has_scene_input:
+            raise PipelineError(
+                "this model has no scene input (its interaction stage was trained without a "
+                "scene); run it without a scene or use a scene-conditioned model"
+            )
         # Everything the request chooses is checked before any sampling.
         if grasp_reference is not None:
             if self.grasp is None:
@@ -313,7 +322,7 @@ class HOIPipeline:
             cond_f = self.condition(text, mesh, num_samples, f_win, self.full, encoded)
             cond_f.frame_mask[:, n:] = False
             full_raw = self._sample_stage(
-                self.full, plans["full"], cond_f, f_len, cfg, gen, None, f_win
+                self.full, plans["full"], cond_f, f_len, cfg, gen, None, f_win, scene
             )[:, :n]
             n_g = detect_grasp_frames(full_raw, self.codec.config, n_g)
             hands = torch.as_tensor(np.arange(self.codec.config.object_dim, self.codec.dim))
@@ -368,6 +377,7 @@ class HOIPipeline:
             gen,
             join.callback(values, known, n_g),
             f_win,
+            scene,
         )
         full_raw = full_raw[:, :n]
         if join.exact_prefix:  # the prefix is exactly the grasp stage's output
@@ -384,9 +394,11 @@ class HOIPipeline:
         gen: torch.Generator,
         callback: gs.StepCallback | None,
         window: int | None = None,
+        scene: Any = None,
     ) -> torch.Tensor:
         """De-normalised samples (B, window, D) of one stage model whose training window is
-        ``length`` frames; only the first ``window`` (default ``length``) frames are sampled."""
+        ``length`` frames; only the first ``window`` (default ``length``) frames are sampled.
+        With a ``scene`` the network is the stage's bound to it (encoded once)."""
         num = cond.frame_mask.shape[0]
         window = length if window is None else window
         # The noise of the whole training window, cut: a seed gives the same motion whether or
@@ -396,7 +408,7 @@ class HOIPipeline:
         with torch.no_grad() if callback is None else torch.enable_grad():
             x = gs.sample(
                 stage.process,
-                stage.net,
+                stage.net if scene is None else stage.net.bind(scene),
                 (num, window, dim),
                 cond,
                 sampler=plan.sampler,
@@ -417,9 +429,11 @@ class HOIPipeline:
         config: GenerationConfig | None = None,
         grasp_reference: GraspReference | None = None,
         progress: Callable[[int], None] | None = None,
+        scene: Any = None,
     ) -> list[HOISequence]:
         """Generate ``num_samples`` motions for ``text`` and ``object_mesh`` (deterministic per seed).
 
+        ``scene``: see :meth:`generate_features` (``hoisynth.scene.generation`` prepares it).
         ``progress(n)`` is called with the number of samples finished after each one is decoded
         (sampling runs all samples as one batch; decoding and refinement one by one). A prompt
         that does not look English gets a :class:`PromptWarning` (the encoder is English-only).
@@ -433,7 +447,9 @@ class HOIPipeline:
         if message is not None:
             warnings.warn(message, PromptWarning, stacklevel=2)
         t0 = time.perf_counter()
-        res = self.generate_features(text, object_mesh, num_samples, seed, cfg, grasp_reference)
+        res = self.generate_features(
+            text, object_mesh, num_samples, seed, cfg, grasp_reference, scene
+        )
         seconds = time.perf_counter() - t0
         out = []
         sdf = None

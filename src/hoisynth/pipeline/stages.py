@@ -79,6 +79,11 @@ class StageModel:
         return cls(net, process, config)
 
     @property
+    def has_scene_input(self) -> bool:
+        """Whether the network takes a scene (a scene DiT with a scene encoder)."""
+        return bool(getattr(self.net, "has_scene_input", False))
+
+    @property
     def kind(self) -> str:
         """``"flow"`` or ``"diffusion"``."""
         return self.process.name

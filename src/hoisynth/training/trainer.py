@@ -168,13 +168,17 @@ class _LossModule(nn.Module):
         cond: Condition,
         frame_mask: torch.Tensor | None,
         kwargs: dict[str, Any],
+        scene: Any = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
+        # A batch with a ``scene`` (scene-conditioned networks): the process calls the network
+        # bound to it, ``net.bind(scene)(x, t, cond)``, so the scene encoder trains with it.
+        net = self.net if scene is None else self.net.bind(scene)
         step_fn = getattr(self.process, "training_step", None)
         if step_fn is not None:
-            out = step_fn(self.net, x, cond, frame_mask, **kwargs)
+            out = step_fn(net, x, cond, frame_mask, **kwargs)
             loss, logs, prediction = out.loss, dict(out.logs), out.prediction
         else:
-            loss, logs = self.process.training_loss(self.net, x, cond, frame_mask, **kwargs)
+            loss, logs = self.process.training_loss(net, x, cond, frame_mask, **kwargs)
             logs, prediction = dict(logs), None
         if self.alignment is not None:
             if prediction is None:
@@ -229,6 +233,10 @@ class Trainer:
         dist_info: data-parallel placement (default: single process).
         process: use this process instead of the one ``config`` names (any
             :class:`TrainableProcess`; it is not saved in checkpoints).
+        network: train this module instead of ``config.backbone``'s (a kind registered with
+            :func:`~hoisynth.models.registry.register_backbone_kind`, e.g. a scene-conditioned
+            DiT; with ``init_from`` it is loaded through its ``load_init_weights(state)`` when
+            it has one). Batches with a ``scene`` entry call ``network.bind(scene)``.
     """
 
     def __init__(
@@ -241,6 +249,7 @@ class Trainer:
         resume: bool | str | Path = False,
         dist_info: DistInfo | None = None,
         process: TrainableProcess | None = None,
+        network: nn.Module | None = None,
     ) -> None:
         if out_dir is not None:
             config = config.with_overrides({"out_dir": str(out_dir)})
@@ -259,7 +268,7 @@ class Trainer:
         cfg = self.config
 
         torch.manual_seed(cfg.seed)  # identical initial weights on every rank
-        self.net = build_network(cfg).to(self.device)
+        self.net = (build_network(cfg) if network is None else network).to(self.device)
         if cfg.init_from and not resume:
             self._init_weights(cfg.init_from)
         self.process = process if process is not None else build_process(cfg)
@@ -362,6 +371,10 @@ class Trainer:
                 f"init_from={source}: {ckpt} has no {EMA_FILE}; give a run, checkpoint or "
                 "exported model stage folder"
             )
+        own = getattr(self.net, "load_init_weights", None)
+        if callable(own):  # e.g. a scene DiT started from a scene-less one
+            own(state, ckpt)
+            return
         load_weights(
             self.net,
             state,
@@ -470,8 +483,11 @@ class Trainer:
             if self.amp_dtype is not None
             else contextlib.nullcontext()
         )
+        scene = batch.get("scene")
+        if scene is not None and hasattr(scene, "to"):
+            scene = scene.to(self.device)
         with autocast:
-            loss, logs = self.model(x, cond, frame_mask, kwargs)
+            loss, logs = self.model(x, cond, frame_mask, kwargs, scene)
         value = float(loss.detach())
         if not math.isfinite(value) and not self.scaler.is_enabled():
             raise TrainingConfigError(
@@ -686,6 +702,7 @@ def train(
     collate_fn: Callable[[list[dict[str, Any]]], dict[str, Any]] | None = None,
     stop_at: int | None = None,
     save_final: bool = True,
+    network: torch.nn.Module | None = None,
 ) -> TrainResult:
     """Train ``config`` in this process or, under ``torchrun``, data-parallel.
 
@@ -700,6 +717,7 @@ def train(
         collate_fn: batch builder.
         stop_at: stop at this step (for a time-boxed run; resume continues it).
         save_final: write a checkpoint at the end.
+        network: train this module instead of ``config.backbone``'s (see :class:`Trainer`).
 
     Returns:
         :class:`TrainResult`.
@@ -711,7 +729,13 @@ def train(
     info = init_distributed(device.type)
     try:
         trainer = Trainer(
-            config, dataset, collate_fn=collate_fn, out_dir=out_dir, resume=resume, dist_info=info
+            config,
+            dataset,
+            collate_fn=collate_fn,
+            out_dir=out_dir,
+            resume=resume,
+            dist_info=info,
+            network=network,
         )
         return trainer.fit(stop_at, save_final=save_final)
     finally:
