@@ -50,6 +50,10 @@ app.add_typer(mesh_app, name="mesh")
 app.add_typer(objects_app, name="objects")
 app.add_typer(seq_app, name="seq")
 app.add_typer(data_app, name="data")
+scene_app = typer.Typer(
+    help="Scene-conditioned models: fine-tune, measure (docs/scenes.md).", no_args_is_help=True
+)
+app.add_typer(scene_app, name="scene")
 recognizer_app = typer.Typer(
     help="The action-recognition evaluator (AR/FID/KID/DIV/MM features).", no_args_is_help=True
 )
@@ -214,6 +218,76 @@ def bench_scene(
         from hoisynth.scene.probe import format_probe, run_goal_probe
 
         typer.echo(format_probe(run_goal_probe(steps=steps, seed=seed)))
+
+
+@scene_app.command(
+    "train", context_settings={"allow_extra_args": True, "ignore_unknown_options": True}
+)
+@user_errors
+def scene_train(
+    ctx: typer.Context,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Run folder (its full stage).")],
+    data: Annotated[
+        Path | None, typer.Option(help="Scene dataset folder (data synth --scenes).")
+    ] = None,
+    encoder: Annotated[
+        str, typer.Option(help="Scene encoder: pointnet, fused, or none (the control).")
+    ] = "pointnet",
+    init_from: Annotated[
+        str, typer.Option(help="Stage to start from: 'default' (the shipped full stage) or a run.")
+    ] = "default",
+    resume: Annotated[bool, typer.Option(help="Continue the run in --out exactly.")] = False,
+    export: Annotated[
+        Path | None,
+        typer.Option(help="Also write a model folder (shipped grasp stage + this full stage)."),
+    ] = None,
+) -> None:
+    """Fine-tune the interaction stage with a scene encoder; KEY=VALUE arguments override the
+    config (e.g. max_steps=300)."""
+    from hoisynth.scene.training import export_scene_model, train_scene_stage
+
+    if not resume:
+        _check_output_folder(out)
+    start = init_from
+    if init_from == "default":
+        from hoisynth.pipeline.core import DEFAULT_MODEL_DIR
+
+        start = str(DEFAULT_MODEL_DIR / "full")
+    result = train_scene_stage(data, out, encoder, start, list(ctx.args), resume)
+    typer.echo(f"trained {out} to step {result.step}")
+    if export is not None:
+        base = "default" if init_from == "default" else Path(init_from).parent
+        typer.echo(f"wrote {export_scene_model(out, base, export)} (use --model with it)")
+
+
+@scene_app.command("eval")
+@user_errors
+def scene_eval(
+    data: Annotated[Path, typer.Option(help="Scene dataset folder (its test split is used).")],
+    model: Annotated[
+        list[str], typer.Option(help="NAME=FOLDER of a model folder; repeat for each model.")
+    ],
+    num: Annotated[int | None, typer.Option(help="Only the first N sequences.")] = None,
+    split: Annotated[str, typer.Option(help="Dataset split.")] = "test",
+    seed: Annotated[int, typer.Option(help="Sampling seed (the same for every model).")] = 0,
+    out: Annotated[Path | None, typer.Option(help="Also write the figures as JSON.")] = None,
+) -> None:
+    """Hand/object-scene collision rates and goal reaching of models on unseen scenes."""
+    import json
+
+    from hoisynth._io import atomic_write_text
+    from hoisynth.scene.evaluate import evaluate_scene_generation, format_scene_table
+
+    models = {}
+    for item in model:
+        name, sep, folder = item.partition("=")
+        if not sep or not name or not folder:
+            raise HoisynthError(f"--model {item!r}: write NAME=FOLDER, e.g. scene=runs/scene")
+        models[name] = folder
+    results = evaluate_scene_generation(data, models, split, num, seed)
+    if out is not None:
+        atomic_write_text(out, json.dumps(results, indent=2))
+    typer.echo(format_scene_table(results))
 
 
 @bench_app.command("reconstruct")
@@ -1158,7 +1232,12 @@ def generate(
         typer.Option(help="Total frames (default: the training median of the action named)."),
     ] = None,
     checkpoint: Annotated[
-        str, typer.Option(help="'default' or a model folder with grasp/, full/, bps.npz.")
+        str,
+        typer.Option(
+            "--checkpoint",
+            "--model",
+            help="'default' or a model folder with grasp/, full/, bps.npz.",
+        ),
     ] = "default",
     prompts: Annotated[
         Path | None, typer.Option(help="File of prompts (one per line, or OBJECT<TAB>TEXT).")
@@ -1218,10 +1297,13 @@ def generate(
     jobs = _read_prompts(prompts) if prompts else [(text, None)]
     for prompt, _ in jobs:
         check_prompt(prompt)
-    if scene is not None:  # no scene-conditioned model yet: read the file, then refuse
+    scene_info = None
+    if scene is not None:  # read the file; refused when the model has no scene input
         from hoisynth.scene.generation import check_scene_generation
 
-        check_scene_generation(scene, checkpoint)
+        scene_info = check_scene_generation(scene, checkpoint)
+    if checkpoint != "default":  # a scene model's network kind (scene_dit) is registered there
+        import hoisynth.scene.model  # noqa: F401
     if num_samples < 1:
         raise HoisynthError(f"--num-samples must be at least 1, got {num_samples}")
     num_threads = set_threads(threads)
@@ -1237,6 +1319,11 @@ def generate(
         checkpoint, hand_model=_check_hand_name(hand_model), mano_dir=mano_dir
     )
     load_s = time.perf_counter() - t0
+    scene_batch, scene_meta = None, {}
+    if scene_info is not None:
+        from hoisynth.scene.generation import scene_for_generation
+
+        scene_batch, scene_meta = scene_for_generation(scene, scene_info["points"])
     if grasp_ref == "synth":  # with the model's own hand model (OpenHand or MANO)
         from hoisynth.hands import create
         from hoisynth.text.prompt import parse_prompt
@@ -1259,7 +1346,10 @@ def generate(
                 seqs = pipe.generate(
                     prompt, objects[obj or object_], num_samples, seed + k, config, reference,
                     progress=lambda n, done=done: bar.update(done + n - bar.n),
+                    scene=scene_batch,
                 )  # fmt: skip
+            for seq in seqs:
+                seq.metadata.update(scene_meta)
             figures = pipe.summarize(seqs)  # reuses the SDF grid generation built
             results.append((prompt, obj or object_, seqs, figures, time.perf_counter() - t1))
     # Everything is generated and validated before the first file is written.
@@ -1314,6 +1404,13 @@ def data_synth(
         Path | None,
         typer.Option(help="Reuse the grasps of this dataset folder (skips the slow grasp step)."),
     ] = None,
+    goal_prob: Annotated[
+        float,
+        typer.Option(help="With --scenes: chance that a lift-and-place becomes a goal placement."),
+    ] = 0.6,
+    actions: Annotated[
+        str | None, typer.Option(help="Comma-separated action classes to restrict to.")
+    ] = None,
 ) -> None:
     """Generate the synthetic HOI dataset (the embedded default training data)."""
     _check_output_folder(out)
@@ -1321,6 +1418,8 @@ def data_synth(
 
     if num < 0 or num_test < 0:
         raise HoisynthError("--num and --num-test must be >= 0")
+    if not 0.0 <= goal_prob <= 1.0:
+        raise HoisynthError(f"--goal-prob must be in [0, 1], got {goal_prob}")
     config = SynthConfig(
         num_train=num,
         num_test=num_test,
@@ -1330,6 +1429,8 @@ def data_synth(
         objects=[o.strip() for o in objects.split(",")] if objects else None,
         scenes=scenes,
         grasps_from=None if grasps_from is None else str(grasps_from),
+        scene_goal_prob=goal_prob,
+        actions=[a.strip() for a in actions.split(",")] if actions else None,
     )
     composer = None
     if scenes:  # the scene layer sits above the data layer: passed in

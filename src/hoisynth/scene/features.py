@@ -97,6 +97,9 @@ class SceneBatch:
         """The batch stacked k times (samples x scenes, CFG's doubled batch)."""
         return SceneBatch(*(v.repeat(k, *([1] * (v.dim() - 1))) for v in self._fields()))
 
+    def to(self, device: torch.device | str) -> SceneBatch:
+        return SceneBatch(*(v.to(device) for v in self._fields()))
+
     def index(self, rows: torch.Tensor | np.ndarray | list[int]) -> SceneBatch:
         rows = torch.as_tensor(rows, dtype=torch.long)
         return SceneBatch(*(v[rows] for v in self._fields()))

@@ -26,7 +26,7 @@ A sequence made with a scene keeps it in ``metadata["scene"]`` (:meth:`Scene.to_
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -223,6 +223,15 @@ class Scene:
                     f"goal {goal.name!r} rests on {goal.support!r}, which is not a part of the "
                     f"scene ({sorted(known)}); name an existing part as its support"
                 )
+
+    def translated(self, offset: Any) -> Scene:
+        """The same scene moved by ``offset`` (3,) metres (parts and goals)."""
+        off = _vec3(offset, "offset")
+        return Scene(
+            [replace(p, center=p.center + off) for p in self.parts],
+            [replace(g, center=g.center + off) for g in self.goals],
+            self.name,
+        )
 
     # ------------------------------------------------------------------ geometry
     def sdf(self, points: Points, exclude: tuple[str, ...] = ()) -> Points:

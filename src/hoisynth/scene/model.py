@@ -14,14 +14,22 @@ the scene streams, exactly like the text.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import asdict, replace
+from typing import Any
 
 import torch
 from torch import nn
 
+from hoisynth.errors import CheckpointError
 from hoisynth.models.conditioning import Condition
 from hoisynth.models.dit import ContextTokens, DiT, DiTConfig
-from hoisynth.scene.encoders import SceneEncoder, SceneEncoding
+from hoisynth.models.registry import register_backbone_kind
+from hoisynth.scene.encoders import (
+    SceneEncoder,
+    SceneEncoderConfig,
+    SceneEncoding,
+    build_scene_encoder,
+)
 from hoisynth.scene.features import SceneBatch
 from hoisynth.scene.format import SceneError
 
@@ -32,18 +40,74 @@ class SceneDiT(nn.Module):
     kind = "scene_dit"
     padding_free = True
 
-    def __init__(self, dit_config: DiTConfig, encoder: SceneEncoder) -> None:
+    def __init__(self, dit_config: DiTConfig, encoder: SceneEncoder, tokens: bool = True) -> None:
         super().__init__()
         self.encoder = encoder
+        self.tokens = bool(tokens)
         self.dit = DiT(
-            replace(dit_config, context_dim=encoder.token_dim, scene_dim=encoder.global_dim)
+            replace(
+                dit_config,
+                context_dim=encoder.token_dim if self.tokens else 0,
+                scene_dim=encoder.global_dim,
+            )
         )
         self.config = self.dit.config
+
+    @property
+    def has_scene_input(self) -> bool:
+        """Whether the scene can change the output (False for the ``none`` encoder)."""
+        return self.encoder.token_dim > 0 or self.encoder.global_dim > 0
+
+    def backbone_spec(self) -> dict[str, Any]:
+        """What rebuilds this network (see the module docstring)."""
+        config = {
+            k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self.dit.config).items()
+        }
+        return {
+            "kind": self.kind,
+            "config": config,
+            "encoder": self.encoder.config.to_dict(),
+            "tokens": self.tokens,
+        }
+
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any]) -> SceneDiT:
+        config = {k: v for k, v in spec["config"].items() if k not in ("context_dim", "scene_dim")}
+        encoder = build_scene_encoder(SceneEncoderConfig(**spec.get("encoder", {})))
+        return cls(DiTConfig(**config), encoder, tokens=bool(spec.get("tokens", True)))
+
+    def load_init_weights(self, state: dict[str, torch.Tensor], ckpt: object = None) -> None:
+        """Start from a scene-less DiT's weights (``init_from``): every DiT weight is loaded,
+        the scene projection and its null start at 0 (so the output is that model's until
+        training moves them), the encoder keeps its random start. A scene DiT's own weights
+        (keys ``dit.*`` / ``encoder.*``) load as they are."""
+        if any(k.startswith("dit.") for k in state):
+            self.load_state_dict(state)
+            return
+        own = self.dit.state_dict()
+        new = [k for k in own if k not in state]
+        bad = [k for k in new if not k.startswith(("scene_vector.", "context_tokens."))]
+        unknown = [k for k in state if k not in own]
+        wrong = [k for k in state if k in own and own[k].shape != state[k].shape]
+        if bad or unknown or wrong:
+            what = (bad or unknown or wrong)[0]
+            raise CheckpointError(
+                f"init_from weights in {ckpt} do not fit this scene DiT (parameter {what!r}); "
+                "start from a DiT with the same sizes (backbone_overrides)"
+            )
+        merged = {**own, **state}
+        self.dit.load_state_dict(merged)
+        if self.dit.scene_vector is not None:
+            with torch.no_grad():
+                self.dit.scene_vector.proj.weight.zero_()
+                self.dit.scene_vector.proj.bias.zero_()
+                self.dit.scene_vector.null.zero_()
 
     def encode(self, scene: SceneBatch | SceneEncoding | None) -> SceneEncoding | None:
         if scene is None or isinstance(scene, SceneEncoding):
             return scene
-        return self.encoder(scene)
+        enc = self.encoder(scene)
+        return enc if self.tokens else SceneEncoding(None, None, enc.vector)
 
     def forward(
         self,
@@ -81,3 +145,6 @@ class SceneDiT(nn.Module):
         net.config = self.config  # type: ignore[attr-defined]
         net.padding_free = True  # type: ignore[attr-defined]
         return net
+
+
+register_backbone_kind(SceneDiT.kind, SceneDiT.from_spec)
