@@ -263,11 +263,14 @@ def scene_train(
 @scene_app.command("eval")
 @user_errors
 def scene_eval(
-    data: Annotated[Path, typer.Option(help="Scene dataset folder (its test split is used).")],
-    model: Annotated[
-        list[str], typer.Option(help="NAME=FOLDER of a model folder; repeat for each model.")
+    data: Annotated[
+        list[Path], typer.Option(help="Scene dataset folder (its test split); repeatable.")
     ],
-    num: Annotated[int | None, typer.Option(help="Only the first N sequences.")] = None,
+    model: Annotated[
+        list[str] | None,
+        typer.Option(help="NAME=FOLDER of a model folder; repeat for each model."),
+    ] = None,
+    num: Annotated[int | None, typer.Option(help="Only the first N sequences of each.")] = None,
     split: Annotated[str, typer.Option(help="Dataset split.")] = "test",
     seed: Annotated[int, typer.Option(help="Sampling seed (the same for every model).")] = 0,
     out: Annotated[Path | None, typer.Option(help="Also write the figures as JSON.")] = None,
@@ -279,12 +282,12 @@ def scene_eval(
     from hoisynth.scene.evaluate import evaluate_scene_generation, format_scene_table
 
     models = {}
-    for item in model:
+    for item in model or []:
         name, sep, folder = item.partition("=")
         if not sep or not name or not folder:
             raise HoisynthError(f"--model {item!r}: write NAME=FOLDER, e.g. scene=runs/scene")
         models[name] = folder
-    results = evaluate_scene_generation(data, models, split, num, seed)
+    results = evaluate_scene_generation(list(data), models, split, num, seed)
     if out is not None:
         atomic_write_text(out, json.dumps(results, indent=2))
     typer.echo(format_scene_table(results))

@@ -31,7 +31,7 @@ def caption_of(texts: dict[str, list[str]]) -> str:
 
 
 def evaluate_scene_generation(
-    data: str | Path,
+    data: str | Path | list[str | Path],
     models: dict[str, str | Path],
     split: str = "test",
     max_items: int | None = None,
@@ -40,9 +40,10 @@ def evaluate_scene_generation(
     frame_stride: int = 2,
     progress: bool = True,
 ) -> dict[str, dict[str, float]]:
-    """``{row: summary}`` for the ground truth and every model (``{name: model folder}``);
-    see the module docstring. Summaries are :func:`~hoisynth.scene.metrics.summarize` of the
-    per-sequence metrics plus ``goal_sequences``."""
+    """``{row: summary}`` for the ground truth and every model (``{name: model folder}``) on
+    the ``split`` of one or more scene data sets (``max_items`` per data set); see the module
+    docstring. Summaries are :func:`~hoisynth.scene.metrics.summarize` of the per-sequence
+    metrics plus ``goal_sequences``. An empty ``models`` measures the ground truth alone."""
     from tqdm import tqdm
 
     import hoisynth.scene.model  # noqa: F401  (registers the scene_dit network kind)
@@ -54,12 +55,13 @@ def evaluate_scene_generation(
     from hoisynth.scene.format import Scene, SceneError
     from hoisynth.scene.training import object_centred_scene
 
-    data = Path(data)
-    records = DatasetIndex.read(data).records(split)
-    if max_items is not None:
-        records = records[:max_items]
-    if not records:
-        raise SceneError(f"{data} has no {split!r} sequences; pass a scene data set")
+    folders = [Path(d) for d in (data if isinstance(data, list | tuple) else [data])]
+    records = []
+    for folder in folders:
+        recs = DatasetIndex.read(folder).records(split)[:max_items]
+        if not recs:
+            raise SceneError(f"{folder} has no {split!r} sequences; pass a scene data set")
+        records += [(folder, r) for r in recs]
     pipes = {name: HOIPipeline.from_pretrained(path) for name, path in models.items()}
     points = {
         name: int(p.full.config.data.options.get("scene_points", 1024)) for name, p in pipes.items()
@@ -67,9 +69,9 @@ def evaluate_scene_generation(
     cfg = GenerationConfig(steps=steps)
     hands: dict[str, Any] = {}
     rows: dict[str, list[dict[str, Any]]] = {GROUND_TRUTH: [], **{n: [] for n in pipes}}
-    cache = data / "scene_inputs"
-    for rec in tqdm(records, desc="scene eval", unit="seq", disable=not progress):
-        gt = HOISequence.load(data / rec.file)
+    for folder, rec in tqdm(records, desc="scene eval", unit="seq", disable=not progress):
+        cache = folder / "scene_inputs"
+        gt = HOISequence.load(folder / rec.file)
         if "scene" not in gt.metadata:
             raise SceneError(f"{rec.file} has no scene; make the data with data synth --scenes")
         scene = Scene.from_dict(gt.metadata["scene"])
