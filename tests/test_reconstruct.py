@@ -391,3 +391,40 @@ def test_bench_fit_cache_reuses_only_fits_of_the_same_tracks(tmp_path: Path, han
     assert np.abs(refit.joints - first.joints).max() > 0.04
     longer = cached_fits(path, moved, hand, FitConfig(steps=4))["right"]  # other settings too
     assert not np.array_equal(longer.joints, refit.joints)
+
+
+def test_smoothing_lag_matches_a_smoothed_stop() -> None:
+    """Known answers: the speed minimum of a Gaussian-smoothed path (sigma 2 frames, sampled
+    100x finer) that slows with slope `before` along z and leaves along x with slope 1."""
+    from scipy.ndimage import gaussian_filter1d
+
+    from hoisynth.reconstruct.transitions import smoothing_lag
+
+    t = np.arange(-2000, 2000) / 100.0
+    for before, lag in ((1.0, 0), (0.5, 1), (0.3, 1), (0.2, 2), (0.05, 2)):
+        v = np.zeros((len(t), 3))
+        v[t < 0, 2], v[t >= 0, 0] = before * t[t < 0], t[t >= 0]
+        smoothed = np.linalg.norm(gaussian_filter1d(v, 200.0, axis=0, mode="nearest"), axis=1)
+        assert round(-t[np.argmin(smoothed)]) == lag or before == 0.05  # 2.9 frames: capped
+        assert smoothing_lag(before, 1.0, 2.0) == lag, before
+
+
+def test_release_after_a_slow_set_down_and_a_fast_pull_back() -> None:
+    """The object is set down over 10 frames (on the table at frame 50), the hand opens and
+    pulls back 6 cm in 5 frames: the smoothed speed's minimum is at 48."""
+    from hoisynth.reconstruct.transitions import TransitionConfig
+
+    T, fps = 90, 20.0
+    u = lambda x: np.clip(x, 0, 1) ** 3 * (10 - 15 * np.clip(x, 0, 1) + 6 * np.clip(x, 0, 1) ** 2)  # noqa: E731
+    f = np.arange(T)
+    pos = np.zeros((T, 3))
+    pos[:, 2] = 0.03 * (1 - u((f - 40) / 10))
+    pos[:, 0] = -0.06 * u((f - 50) / 5)
+    tips = np.full((T, 5), 0.003)
+    tips[50:] += np.linspace(0, 0.1, T - 50)[:, None]
+    assert detect_release(pos, tips, grasp=10, fps=fps) == 50
+    assert detect_release(pos, tips, 10, fps, TransitionConfig(release_debias=False)) == 49
+    closed = np.full((T, 5), 0.003)  # never visibly opens: the last stop on the table
+    supported = np.zeros(T, bool)
+    supported[45:53] = True
+    assert detect_release(pos, closed, grasp=10, fps=fps, supported=supported) == 50

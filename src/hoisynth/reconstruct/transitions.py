@@ -20,7 +20,9 @@ therefore adds cues the fitted tracks give:
   the object held fixed in the hand rises ``release_rise`` (1.5 cm) above its level during the
   hold (relative, so grasps whose fitted tips sit 2 cm off the surface are not released at once)
   for ``persist`` frames; the release is the end of the still phase of the last wrist-speed
-  minimum before that (the hand stops, lets go, then moves away).
+  minimum before that (the hand stops, lets go, then moves away), moved later by the lag of the
+  smoothing (:func:`smoothing_lag`: a hand that pulls back faster than it set the object down
+  has its smoothed speed minimum 1-2 frames early).
 
 ``method="paper"`` keeps the earlier rule (the first speed minimum with the thumb and two more
 tips within the gate, release at an absolute 2 cm) for comparison; docs/reconstruction.md has
@@ -45,6 +47,7 @@ __all__ = [
     "gate_open",
     "hand_shape_change",
     "orientation_change",
+    "smoothing_lag",
     "speed_minima",
     "wrist_speed",
 ]
@@ -80,6 +83,11 @@ class TransitionConfig:
             tip count.
         min_hold_s: no release earlier than this after the grasp.
         persist: frames the opening must last.
+        release_debias: move the release found on the smoothed speed later by the smoothing's
+            lag (:func:`smoothing_lag`): a hand that sets an object down slowly and pulls back
+            fast has its smoothed speed minimum 1-2 frames before it lets go (``"contact"``).
+        release_refine: frames each side of the release over which the slowing and the
+            leaving are measured for ``release_debias``.
     """
 
     method: str = "contact"
@@ -99,12 +107,46 @@ class TransitionConfig:
     min_fingertips: int = 3
     min_hold_s: float = 0.5
     persist: int = 5
+    release_debias: bool = True
+    release_refine: int = 4
 
 
 def wrist_speed(positions: np.ndarray, fps: float, sigma: float = 2.0) -> np.ndarray:
     """(T,) speed in m/s of the Gaussian-smoothed (T, 3) wrist positions (central differences)."""
     p = gaussian_filter1d(np.asarray(positions, np.float64), sigma, axis=0, mode="nearest")
     return np.linalg.norm(np.gradient(p, axis=0), axis=1) * fps
+
+
+def _lag_ratio(x: float) -> float:
+    """g(x) Phi(x) / (g(-x) Phi(-x)), g(x) = x Phi(x) + phi(x): see :func:`smoothing_lag`."""
+    from scipy.stats import norm
+
+    def g(y: float) -> float:
+        return y * norm.cdf(y) + norm.pdf(y)
+
+    return g(x) * norm.cdf(x) / (g(-x) * norm.cdf(-x))
+
+
+def smoothing_lag(before: float, after: float, sigma: float, max_sigmas: float = 1.0) -> int:
+    """Frames by which the Gaussian-smoothed wrist speed's minimum precedes a stop.
+
+    A wrist that slows to a stop with deceleration ``before`` and leaves with acceleration
+    ``after`` (m/s per frame, directions about perpendicular) has, after smoothing its path
+    with sigma frames, its speed minimum at -x sigma frames, where
+    g(x) Phi(x) / (g(-x) Phi(-x)) = (before / after)^2 (g(x) = x Phi(x) + phi(x), Phi / phi
+    the normal cdf / pdf): 0 for a symmetric stop, up to ``max_sigmas`` sigma when the hand
+    leaves much faster than it came (a release: set down slowly, let go, pull back).
+    """
+    from scipy.optimize import brentq
+
+    if after <= before or sigma <= 0:
+        return 0
+    rho = (before / after) ** 2
+    if rho <= _lag_ratio(-max_sigmas):
+        x = -max_sigmas
+    else:
+        x = brentq(lambda y: _lag_ratio(y) - rho, -max_sigmas, 0.0)
+    return int(round(-x * sigma))
 
 
 def speed_minima(speed: np.ndarray, half_window: int) -> np.ndarray:
@@ -275,7 +317,7 @@ def detect_release(
                     t + 1 < len(speed) and speed[t + 1] <= speed[u] + config.release_still_tolerance
                 ):
                     t += 1
-                return t
+                return _debiased(t, int(u), speed, config)
         return None
     if config.method == "paper":
         lo = max(first, t_open - 2 * half)
@@ -295,4 +337,16 @@ def detect_release(
     floor = speed[t] + config.release_still_tolerance
     while t + 1 < t_open and speed[t + 1] <= floor:
         t += 1
-    return int(t)
+    return _debiased(t, stops[-1], speed, config)
+
+
+def _debiased(t: int, stop: int, speed: np.ndarray, config: TransitionConfig) -> int:
+    """The release ``t`` (the end of the still phase of the speed minimum ``stop``) found on the
+    smoothed speed, at least the minimum moved later by the smoothing's lag
+    (:func:`smoothing_lag`, from the mean slopes over ``release_refine`` frames each side)."""
+    if not config.release_debias:
+        return int(t)
+    k = config.release_refine
+    a1 = max(0.0, float(speed[max(0, stop - k)] - speed[stop])) / k
+    a2 = max(0.0, float(speed[min(len(speed) - 1, stop + k)] - speed[stop])) / k
+    return int(min(max(t, stop + smoothing_lag(a1, a2, config.sigma)), len(speed) - 1))
