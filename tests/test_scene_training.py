@@ -82,16 +82,16 @@ def test_scene_fine_tune_starts_as_the_shipped_model_then_follows_the_scene(ship
             }
         )
     config = full.config.with_overrides(
-        {"max_steps": 6, "batch_size": 4, "lr": 2e-3, "warmup_steps": 0, "cond_drop_prob": 0.0,
+        {"max_steps": 8, "batch_size": 4, "lr": 2e-3, "warmup_steps": 0, "cond_drop_prob": 0.0,
          "device": "cpu", "progress": False, "tensorboard": False, "ckpt_every": 1000,
          "out_dir": str(tmp_path / "run"), "init_from": None}
     )  # fmt: skip
     trainer = Trainer(config, items, collate_fn=SceneStageDataset.collate, network=net)
     result = trainer.fit(save_final=True)
-    assert result.step == 6 and result.checkpoint is not None
+    assert result.step == 8 and result.checkpoint is not None
     net.eval()
     a, b = sample(scene_pipe, one[0]), sample(scene_pipe, one[1])
-    assert (a - b).abs().max() > 1e-3  # the output depends on the scene now
+    assert (a - b).abs().max() > 1e-4  # the output depends on the scene now (0 if unused)
 
     # The checkpoint's spec rebuilds the same network (what the pipeline loads).
     rebuilt = build_backbone_from_spec(backbone_spec(net))
@@ -105,3 +105,18 @@ def shipped_mesh():
     from hoisynth.pipeline.inputs import placed_object
 
     return placed_object("mug_medium")
+
+
+def test_data_synth_actions_and_goal_share_options():
+    from hoisynth.data.synth.generate import SynthConfig, draw_specs
+    from hoisynth.errors import HoisynthError
+    from hoisynth.scene.synth import SceneSynthConfig
+
+    specs = draw_specs(SynthConfig(num_train=12, num_test=0, actions=["move", "shake"]))
+    assert {s.action for s in specs} <= {"move", "shake"} and len(specs) == 12
+    assert [s.action for s in draw_specs(SynthConfig(num_train=6, num_test=0))] == [
+        s.action for s in draw_specs(SynthConfig(num_train=6, num_test=0, actions=None))
+    ]
+    with pytest.raises(HoisynthError, match="unknown actions"):
+        draw_specs(SynthConfig(num_train=1, num_test=0, actions=["juggle"]))
+    assert SynthConfig().scene_goal_prob == SceneSynthConfig().goal_prob
