@@ -170,3 +170,31 @@ def test_feedforward_removes_the_shadow_servo_lag():
     fed = _ramp_lag("shadow", "rh_FFJ3", feedforward=True)
     assert lag > 0.08, lag
     assert fed < 0.5 * lag, (fed, lag)
+
+
+def test_squeeze_needs_contacts_that_press_against_each_other():
+    """The grasp controller's closure check: two pads on opposite faces of a 4 cm box squeeze it,
+    pads side by side on one face (an opened hand laid on it) do not; one pad of each hand on
+    opposite faces is a two-hand squeeze, on the same face it is not."""
+    from hoisynth.sim.rollout import _closing_pairs
+
+    cos60 = float(np.cos(np.radians(60.0)))
+    left, right = np.array([-0.02, 0.0, 0.02]), np.array([0.02, 0.0, 0.02])
+    into_from_left, into_from_right = np.array([1.0, 0, 0]), np.array([-1.0, 0, 0])
+    pinch = _closing_pairs(np.array([0, 0]), np.stack([left, right]),
+                           np.stack([into_from_left, into_from_right]), 2, cos60, 0.005)  # fmt: skip
+    assert pinch.tolist() == [True, False, False]
+    flat = _closing_pairs(np.array([0, 0, 0]), left + np.array([[0, -0.01, 0], [0, 0.01, 0],
+                          [0, 0, 0.01]]), np.tile(into_from_left, (3, 1)), 2, cos60, 0.005)  # fmt: skip
+    assert not flat.any()
+    two = _closing_pairs(np.array([0, 1]), np.stack([left, right]),
+                         np.stack([into_from_left, into_from_right]), 2, cos60, 0.005)  # fmt: skip
+    assert two.tolist() == [False, False, True]
+    # a pinch on a pyramid's faces tilted 30 degrees from vertical still closes within 60
+    tilt = np.radians(30.0)
+    n1, n2 = np.array([np.cos(tilt), 0, -np.sin(tilt)]), np.array([-np.cos(tilt), 0, -np.sin(tilt)])
+    assert _closing_pairs(np.array([0, 0]), np.stack([left, right]), np.stack([n1, n2]), 1,
+                          cos60, 0.005)[0]  # fmt: skip
+    # ... and a contact pair closer than the gap (one pad touching twice) is not a grasp
+    assert not _closing_pairs(np.array([0, 0]), np.stack([left, left + 0.001]),
+                              np.stack([into_from_left, into_from_right]), 1, cos60, 0.005)[0]  # fmt: skip

@@ -8,11 +8,16 @@ two frames, and the grasp controller updates:
   reference (its retargeted target is on the surface, so it should be in contact: it closes until
   it is), its closing joints' targets get an extra offset that grows at ``squeeze_rate`` (rad/s)
   up to ``squeeze_max``; otherwise it relaxes at the same rate. This is the only feedback; it acts
-  through the finger actuators like any controller would. A hand squeezes only while at least
-  ``min_fingers`` of its fingers touch the object (a single finger pressing pushes a light
-  object away before the others arrive), or, with ``pair_grasp``, while both simulated hands
-  touch it (a two-hand hold: the other hand opposes; the references of the large two-hand items
-  touch with two fingers per hand, of which often one reaches the object in simulation).
+  through the finger actuators like any controller would. A hand squeezes only while two of
+  its contacts press the object against each other (``closure``, :func:`_closing_pairs`: the
+  line between the two contacts lies within ``closure_angle_deg`` of both inward contact
+  normals, i.e. two-contact force closure): a single finger pressing pushes a light object away
+  before the others arrive, and the fingers of an opened hand lying side by side on one face
+  would otherwise be curled around the object by the squeeze itself (the Allegro's opened-hand
+  control lifted 2 of 5 objects). With ``pair_grasp``, a contact of each of two hands that press
+  against each other lets both squeeze (a two-hand hold of a large object, where often one
+  finger per hand reaches it). ``closure`` off: the previous rule, at least ``min_fingers``
+  fingers of the hand touch, or both hands touch (``pair_grasp``).
 
 - velocity feed-forward (``feedforward``): each position servo is commanded the interpolated
   target plus its lead (kv + joint damping) / kp times the target's velocity, which removes the
@@ -56,6 +61,9 @@ class ControlConfig:
     min_fingers: int = 2
     feedforward: bool = True
     pair_grasp: bool = True
+    closure: bool = True
+    closure_angle_deg: float = 60.0  # friction 2 gives a cone of atan(2) = 63 degrees
+    closure_gap: float = 0.005  # sequence metres between the two contacts, at least
 
 
 @dataclass
@@ -153,6 +161,35 @@ def _leads(m: mujoco.MjModel, hand: HandHandles) -> np.ndarray:
     return out
 
 
+def _closing_pairs(
+    who: np.ndarray, pos: np.ndarray, nrm: np.ndarray, H: int, cos_cone: float, gap: float
+) -> np.ndarray:
+    """(H + 1,) bool: hand k has two contacts that squeeze the object between them; entry H:
+    two hands do (one contact of each).
+
+    Contacts i and j (positions ``pos``, unit normals ``nrm`` pointing into the object) squeeze
+    the object between them when the line from one to the other lies within ``acos(cos_cone)``
+    of both inward normals (two-contact force closure with friction cones of that half-angle)
+    and they are more than ``gap`` apart. Contacts side by side on one face (a flat hand laid on
+    the object) fail: the line between them is tangent to the surface.
+    """
+    out = np.zeros(H + 1, bool)
+    n = len(who)
+    if n < 2:
+        return out
+    diff = pos[None, :, :] - pos[:, None, :]  # i -> j
+    dist = np.linalg.norm(diff, axis=2)
+    u = diff / np.maximum(dist, 1e-12)[..., None]
+    along_i = np.einsum("ik,ijk->ij", nrm, u)  # inward normal at i towards j
+    ok = (along_i >= cos_cone) & (along_i.T >= cos_cone) & (dist > gap)
+    same = who[:, None] == who[None, :]
+    for k in range(H):
+        mine = who == k
+        out[k] = bool(ok[np.ix_(mine, mine)].any())
+    out[H] = bool((ok & ~same).any())
+    return out
+
+
 def _run(
     scene: Scene,
     traj: Retargeting,
@@ -208,7 +245,10 @@ def _run(
         lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
         np.clip(d.ctrl, lo, hi, out=d.ctrl)
 
-    def contacts() -> tuple[np.ndarray, bool, np.ndarray]:
+    cos_cone = float(np.cos(np.radians(ctl.closure_angle_deg)))
+    gap = ctl.closure_gap * traj.world_scale
+
+    def contacts() -> tuple[np.ndarray, bool, np.ndarray, np.ndarray]:
         pairs = d.contact.geom[: d.ncon]
         kinds = scene.geom_kind[pairs] if d.ncon else np.zeros((0, 2), int)
         obj = (kinds == 1).any(axis=1)
@@ -221,7 +261,12 @@ def _run(
         touching = np.zeros(len(slots), bool)
         f = finger_of[other[obj]]
         touching[f[f >= 0]] = True
-        return hand, table, touching
+        # hand-object contacts: which hand, where, and the normal pointing into the object
+        sel = obj & (okind >= 3)
+        who = okind[sel] - 3
+        pos = d.contact.pos[: d.ncon][sel]
+        nrm = d.contact.frame[: d.ncon, :3][sel] * np.where(kinds[sel, 1] == 1, 1.0, -1.0)[:, None]
+        return hand, table, touching, _closing_pairs(who, pos, nrm, H, cos_cone, gap)
 
     mujoco.mj_forward(m, d)
     set_targets(0, 0, 1.0)
@@ -244,14 +289,22 @@ def _run(
         for c in range(n_chunks if (t > 0 and not unstable) else 0):
             set_targets(t0, t, (c + 1) / n_chunks)
             mujoco.mj_step(m, d, nstep=chunk)
-            hand, table, touching = contacts()
+            hand, table, touching, closing = contacts()
             step = ctl.squeeze_rate * dt_chunk
-            # a hand squeezes only once two of its fingers touch: one finger pressing alone
-            # pushes a light object away before the others arrive
-            count = np.bincount(slot_hand[touching], minlength=H)
-            formed = count >= ctl.min_fingers
-            if ctl.pair_grasp and H > 1 and (count > 0).all():
-                formed |= count > 0  # the object between two hands: each opposes the other
+            if ctl.closure:
+                # a hand squeezes only while two of its contacts (or, two hands, one of each)
+                # press the object against each other: a finger pressing alone, or fingers
+                # lying side by side on one face (an opened hand), push it away instead
+                formed = closing[:H].copy()
+                if ctl.pair_grasp and H > 1 and closing[H]:
+                    formed[:] = True
+            else:
+                # a hand squeezes only once two of its fingers touch: one finger pressing alone
+                # pushes a light object away before the others arrive
+                count = np.bincount(slot_hand[touching], minlength=H)
+                formed = count >= ctl.min_fingers
+                if ctl.pair_grasp and H > 1 and (count > 0).all():
+                    formed |= count > 0  # the object between two hands: each opposes the other
             grow = (touching | ref_touch[t]) & formed[slot_hand]
             squeeze[:] = np.where(
                 grow, np.minimum(squeeze + step, ctl.squeeze_max), np.maximum(squeeze - step, 0)
@@ -262,7 +315,7 @@ def _run(
         if unstable:
             com[t:], quat[t:] = com[max(t - 1, 0)], quat[max(t - 1, 0)]
             break
-        hand, table, touching = contacts()
+        hand, table, touching, _closing = contacts()
         com[t] = d.xipos[scene.object_body]
         quat[t] = d.qpos[qp + 3 : qp + 7]
         hand_c[t], table_c[t], n_fing[t] = hand, table, int(touching.sum())
