@@ -252,3 +252,30 @@ def test_benchmark_recognizer_columns_skip_unknown_actions(tiny_dataset):
     expected = np.mean(pred[ok] == labels[ok]) if ok.any() else np.nan
     assert mixed["ar"] == pytest.approx(expected, nan_ok=True)
     assert known["fid"] == pytest.approx(mixed["fid"])
+
+
+def test_evaluator_eval_cli_with_fid_noise(tiny_dataset):
+    from typer.testing import CliRunner
+
+    from hoisynth.cli import app
+
+    runner = CliRunner()
+    args = [
+        "evaluator",
+        "eval",
+        "--data",
+        str(tiny_dataset),
+        "--split",
+        "train",
+        "--bootstrap",
+        "5",
+    ]
+    res = runner.invoke(app, [*args, "--reference-items", "6", "--fid-noise", "4"])
+    assert res.exit_code == 0, res.output
+    assert "| all | 6 |" in res.output and "effective dimension" in res.output
+    line = next(x for x in res.output.splitlines() if "random subsets of 4 items" in x)
+    lo, hi = (float(v) for v in line.split("): ")[1].split(" ")[0].split("-"))
+    assert 0 <= lo <= hi
+    bad = runner.invoke(app, [*args, "--fid-noise", "30,eighty"])
+    assert bad.exit_code != 0 and "--fid-noise must be comma-separated integers" in bad.output
+    assert len(bad.output.strip().splitlines()) == 1

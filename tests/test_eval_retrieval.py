@@ -13,6 +13,7 @@ from hoisynth.eval.feature_metrics import (
     effective_dimension,
     fid,
     fid_difference_interval,
+    fid_subset_spread,
     polynomial_kernel,
 )
 from hoisynth.eval.retrieval import direction_aware_accuracy, matching_score, r_precision
@@ -129,3 +130,24 @@ def test_paired_fid_difference():
     assert d.low > 0  # significant
     with pytest.raises(EvaluationError, match="same items"):
         fid_difference_interval(good, good[:50], ref)
+
+
+def test_fid_subset_spread_known_shift_and_noise_shrinking_with_size():
+    rng = np.random.default_rng(5)
+    ref_y = np.array([0, 1] * 300)
+    ref = rng.normal(size=(600, 3)) + 6.0 * ref_y[:, None]
+    item_y = np.array([0, 1] * 200)
+    items = rng.normal(size=(400, 3)) + 6.0 * item_y[:, None] + 1.0  # true FID 3 per class mix
+    big = fid_subset_spread(items, item_y, ref, ref_y, 300, repeats=8, bootstrap=20)
+    small = fid_subset_spread(items, item_y, ref, ref_y, 20, repeats=8, bootstrap=20)
+    assert big.minimum <= big.median <= big.maximum
+    assert abs(big.median - 3.0) < 0.6  # the shift the items have, class mix removed
+    assert small.maximum - small.minimum > big.maximum - big.minimum  # more noise, fewer items
+    assert small.interval_width_median > big.interval_width_median
+    # one repeat is the FID of that subset against its class-matched reference
+    one = fid_subset_spread(items, item_y, ref, ref_y, 50, repeats=1, bootstrap=5, seed=3)
+    sel = np.random.default_rng(3).choice(400, 50, replace=False)
+    expect = fid(items[sel], ref[class_matched_indices(ref_y, item_y[sel], 0)])
+    assert one.median == pytest.approx(expect)
+    with pytest.raises(EvaluationError, match="larger than the 400 items"):
+        fid_subset_spread(items, item_y, ref, ref_y, 401)

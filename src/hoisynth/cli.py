@@ -1032,6 +1032,16 @@ def evaluator_eval(
         int, typer.Option(help="Training motions of the FID reference (0: none).")
     ] = 500,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    fid_noise: Annotated[
+        str,
+        typer.Option(
+            help="Subset sizes (comma-separated, e.g. 30,80) for the spread of FID-MT over "
+            "random ground-truth subsets: the noise of a table with that many items."
+        ),
+    ] = "",
+    bootstrap: Annotated[
+        int, typer.Option(help="Bootstrap resamples of each FID-MT / KID-MT interval.")
+    ] = 200,
     mano_dir: ManoDirOption = None,
 ) -> None:
     """Ground truth through the evaluator: AR forward and time-reversed per action (next to the
@@ -1039,10 +1049,17 @@ def evaluator_eval(
     from hoisynth.eval.motion_text import evaluate_evaluator, load_evaluator
     from hoisynth.hands import HandModelSet
 
+    try:
+        sizes = tuple(int(v) for v in fid_noise.split(",") if v.strip())
+    except ValueError:
+        raise HoisynthError(
+            f"--fid-noise must be comma-separated integers such as 30,80, got {fid_noise!r}"
+        ) from None
     hands = HandModelSet(mano_dir, flat_hand_mean=False)
     report = evaluate_evaluator(
         load_evaluator(evaluator), data, split, "train" if reference_items > 0 else None,
-        max(reference_items, 1), hand_model=hands, seed=seed,
+        max(reference_items, 1), hand_model=hands, seed=seed, bootstrap=bootstrap,
+        noise_sizes=sizes,
     )  # fmt: skip
     typer.echo(report.to_markdown())
 

@@ -553,3 +553,56 @@ def fid_difference_interval(
         diffs[i] = fid(a[ia], r[ir]) - fid(b[ia], r[ir])
     lo, hi = np.percentile(diffs, [2.5, 97.5])
     return BootstrapInterval(fid(a, r) - fid(b, r), float(lo), float(hi))
+
+
+@dataclass(frozen=True)
+class SubsetSpread:
+    """FID of random ground-truth subsets against a class-matched reference (the noise floor)."""
+
+    size: int
+    repeats: int
+    minimum: float
+    median: float
+    maximum: float
+    interval_width_median: float  # median width of each subset's bootstrap 95 % interval
+
+
+def fid_subset_spread(
+    items: np.ndarray,
+    item_labels: np.ndarray,
+    ref: np.ndarray,
+    ref_labels: np.ndarray,
+    size: int,
+    repeats: int = 30,
+    bootstrap: int = 200,
+    seed: int = 0,
+) -> SubsetSpread:
+    """How far FID moves between equally good sets: ``repeats`` random subsets of ``size``
+    ground-truth ``items`` (without replacement), each against a reference resampled to its
+    own class mix (:func:`class_matched_indices`, seed = the subset's number), with each
+    subset's bootstrap interval. Two rows of a table on ``size`` items whose FIDs differ by less
+    than ``maximum - minimum`` are not told apart by FID."""
+    x = _features(items, "items", 2)
+    r = _features(ref, "ref", 2)
+    _same_dim(x, r, "items and ref")
+    labels = _labels(item_labels, len(x), "item_labels")
+    size = _positive_int(size, "size", 2)
+    if size > len(x):
+        raise EvaluationError(f"size {size} is larger than the {len(x)} items; use a smaller size")
+    repeats = _positive_int(repeats, "repeats")
+    rng = np.random.default_rng(seed)
+    values, widths = [], []
+    for k in range(repeats):
+        sel = rng.choice(len(x), size, replace=False)
+        matched = r[class_matched_indices(np.asarray(ref_labels), labels[sel], k)]
+        f, _ = bootstrap_fid_kid(x[sel], matched, bootstrap, k)
+        values.append(f.value)
+        widths.append(f.high - f.low)
+    return SubsetSpread(
+        size,
+        repeats,
+        float(np.min(values)),
+        float(np.median(values)),
+        float(np.max(values)),
+        float(np.median(widths)),
+    )

@@ -1016,6 +1016,14 @@ class EvaluatorReport:
                 f"{o['fid_mt_high']:.2f}] class-matched (bootstrap 95 %); KID "
                 f"{o['kid_mt']:.4f} [{o['kid_mt_low']:.4f}, {o['kid_mt_high']:.4f}]"
             )
+        for key in sorted(k for k in o if k.startswith("fid_noise_") and k.endswith("_min")):
+            size = key.split("_")[2]
+            extra.append(
+                f"- FID-MT of ground truth against itself, 30 random subsets of {size} items "
+                f"(class-matched references): {o[key]:.1f}-{o[f'fid_noise_{size}_max']:.1f} "
+                f"(median {o[f'fid_noise_{size}_median']:.1f}); median bootstrap interval width "
+                f"{o[f'fid_noise_{size}_width']:.1f}"
+            )
         if "fid_old" in o:
             extra.append(
                 f"- ground-truth FID floor, recognizer: {o['fid_old']:.2f} against the whole "
@@ -1035,10 +1043,14 @@ def evaluate_evaluator(
     seed: int = 0,
     bootstrap: int = 200,
     progress: bool = True,
+    noise_sizes: Sequence[int] = (),
 ) -> EvaluatorReport:
     """Ground truth through the evaluator (and the old recognizer): per action, AR forward and
     on the time-reversed motions, direction accuracy; overall, effective dimension, R-precision,
-    matching score and the FID floor against the (class-matched) reference split."""
+    matching score and the FID floor against the (class-matched) reference split. For each of
+    ``noise_sizes``, the spread of FID-MT over 30 random ground-truth subsets of that size
+    (:func:`~hoisynth.eval.feature_metrics.fid_subset_spread`): the noise a table of that many
+    items has."""
     from hoisynth.eval.feature_metrics import class_matched_indices, effective_dimension, fid
 
     dataset_dir = Path(dataset_dir)
@@ -1105,6 +1117,18 @@ def evaluate_evaluator(
             overall["fid_old"] = fid(emb_f, ref_old)
             idx = class_matched_indices(reference[1], np.asarray(actions), seed)
             overall["fid_old_matched"] = fid(emb_f, ref_old[idx])
+    if reference is not None:
+        from hoisynth.eval.feature_metrics import fid_subset_spread
+
+        for size in noise_sizes:
+            spread = fid_subset_spread(
+                fwd.embedding, np.asarray(actions), reference[0], reference[1], size,
+                bootstrap=bootstrap, seed=seed,
+            )  # fmt: skip
+            overall[f"fid_noise_{size}_min"] = spread.minimum
+            overall[f"fid_noise_{size}_median"] = spread.median
+            overall[f"fid_noise_{size}_max"] = spread.maximum
+            overall[f"fid_noise_{size}_width"] = spread.interval_width_median
     per_action: dict[str, dict[str, float]] = {}
     for a in sorted(set(actions)):
         sel = np.array([x == a for x in actions])
