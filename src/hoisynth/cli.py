@@ -405,6 +405,67 @@ def bench_eval(
     )
 
 
+@bench_app.command("paraphrases")
+@user_errors
+def bench_paraphrases(
+    model: Annotated[
+        list[str],
+        typer.Option(help="NAME=FOLDER (or a folder, or 'default'); repeat to compare models."),
+    ],
+    split: Annotated[str, typer.Option(help="Half of the paraphrase set: dev or test.")] = "test",
+    seed: Annotated[int, typer.Option(help="Seed of the first prompt (row k: seed + k).")] = 0,
+    limit: Annotated[int, typer.Option(help="Only the first N prompts (0: all).")] = 0,
+    out: Annotated[
+        Path | None, typer.Option(help="Also write every prompt's result as JSON here.")
+    ] = None,
+) -> None:
+    """Generate one motion per sentence of the hand-written paraphrase set (on its object) and
+    read it back: recognizer AR, the motion-text evaluator's AR and AR dir, named hands, the
+    functional checks; for all sentences and for those sharing no word 4-gram with the captions."""
+    import json
+
+    from hoisynth.eval.paraphrases import (
+        evaluate_paraphrases,
+        load_paraphrase_set,
+        template_overlap,
+    )
+    from hoisynth.pipeline import HOIPipeline
+
+    prompts = load_paraphrase_set(split)
+    if limit > 0:
+        prompts = prompts[:limit]
+    fair = [not o for o in template_overlap(prompts)]
+    keys = ("n", "ar", "ar_evaluator", "ar_dir", "hands", "action_check_ok", "put_down_ok")
+    rows, report = [], {}
+    for spec in model:
+        name, folder = spec.split("=", 1) if "=" in spec else (spec, spec)
+        pipe = HOIPipeline.from_pretrained(folder)
+        res = evaluate_paraphrases(pipe, prompts, seed=seed, evaluator="default")
+        subsets = {"all": res.summary(), "share nothing": res.summary(fair)}
+        for subset, values in subsets.items():
+            cells = [f"{values.get(k, float('nan')):.3g}" for k in keys]
+            rows.append(f"| {name} | {subset} | " + " | ".join(cells) + " |")
+        report[name] = {
+            "model": folder,
+            "summary": subsets,
+            "prompts": [
+                {"text": p.text, "object": p.object, "action": p.action, "hands": p.hands,
+                 "share_nothing": f, "recognized": r, "evaluator": e, "forward_prob": fp,
+                 "active_hands": h}
+                for p, f, r, e, fp, h in zip(prompts, fair, res.recognized,
+                                             res.evaluator_actions, res.forward_prob,
+                                             res.active_hands, strict=True)
+            ],
+        }  # fmt: skip
+    header = "| model | prompts | " + " | ".join(keys) + " |"
+    typer.echo("\n".join([header, "|---" * (len(keys) + 2) + "|", *rows]))
+    if out is not None:
+        from hoisynth._io import atomic_write_text
+
+        atomic_write_text(out, json.dumps(report, indent=1, default=float))
+        typer.echo(f"wrote {out}")
+
+
 @bench_app.command("generate")
 @user_errors
 def bench_generate(

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import csv
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -157,6 +157,45 @@ class ParaphraseResult:
     action_accuracy: float
     hands_accuracy: float
     functional: list[dict[str, float]] = field(default_factory=list)
+    evaluator_actions: list[str] = field(default_factory=list)
+    forward_prob: list[float] = field(default_factory=list)
+
+    def summary(self, mask: Sequence[bool] | None = None) -> dict[str, float]:
+        """The figures of the prompts where ``mask`` is true (all by default): ``n``,
+        ``ar`` (recognizer), ``ar_evaluator`` (the motion-text evaluator's action head) and
+        ``ar_dir`` (its action **and** read forward), ``hands`` (named hands act, over the prompts naming hands), the mean of each
+        functional check (NaN ones left out) and ``ar_dir_<action>`` per action."""
+        import numpy as np
+
+        keep = [True] * len(self.prompts) if mask is None else list(mask)
+        if len(keep) != len(self.prompts):
+            raise HoisynthError(f"mask has {len(keep)} entries for {len(self.prompts)} prompts")
+        idx = [i for i, k in enumerate(keep) if k]
+        nan = float("nan")
+        out: dict[str, float] = {"n": float(len(idx))}
+        if not idx:
+            return out
+        out["ar"] = float(np.mean([self.recognized[i] == self.prompts[i].action for i in idx]))
+        named = [i for i in idx if self.prompts[i].hands != "none"]
+        out["hands"] = (
+            float(np.mean([self.active_hands[i] == self.prompts[i].hands for i in named]))
+            if named
+            else nan
+        )
+        if self.evaluator_actions:
+            hit = [self.evaluator_actions[i] == self.prompts[i].action for i in idx]
+            fwd = [self.forward_prob[i] > 0.5 for i in idx]
+            out["ar_evaluator"] = float(np.mean(hit))
+            out["ar_dir"] = float(np.mean([h and f for h, f in zip(hit, fwd, strict=True)]))
+            for action in sorted({self.prompts[i].action for i in idx}):
+                sel = [k for k, i in enumerate(idx) if self.prompts[i].action == action]
+                out[f"ar_dir_{action}"] = float(np.mean([hit[k] and fwd[k] for k in sel]))
+        if self.functional:
+            for key in self.functional[0]:
+                vals = np.array([self.functional[i][key] for i in idx], np.float64)
+                vals = vals[np.isfinite(vals)]
+                out[key] = float(vals.mean()) if vals.size else nan
+        return out
 
     def functional_summary(self) -> dict[str, float]:
         """Mean of each functional check over the prompts it applies to (NaN ones left out),
@@ -186,10 +225,13 @@ def evaluate_paraphrases(
     progress: bool = True,
     config: GenerationConfig | None = None,
     functional: bool = True,
+    evaluator: str | None = None,
 ) -> ParaphraseResult:
-    """Generate one motion per prompt (on its object) and read back its action and hands, and
-    (``functional``) the functional checks of each motion with the prompt's text.
-    ``recognizer`` defaults to the shipped one, ``config`` to the pipeline's defaults."""
+    """Generate one motion per prompt (on its object, seed ``seed`` + row) and read back its
+    action and hands, (``functional``) the functional checks of each motion with the prompt's
+    text, and (``evaluator``: ``"default"`` or a path) the motion-text evaluator's action and
+    time direction. ``recognizer`` defaults to the shipped one, ``config`` to the pipeline's
+    defaults."""
     import numpy as np
     from tqdm import tqdm
 
@@ -207,6 +249,15 @@ def evaluate_paraphrases(
             checks.append(functional_metrics(seq, pipe.hand_model, prompt.text).values())
     _, logits = embed_sequences(recognizer, seqs, pipe.hand_model)
     recognized = [recognizer.classes[i] for i in np.asarray(logits).argmax(1)]
+    ev_actions: list[str] = []
+    forward: list[float] = []
+    if evaluator is not None:
+        from hoisynth.eval.motion_text import load_evaluator
+
+        model = load_evaluator(evaluator)
+        feats = model.embed(seqs, pipe.hand_model)
+        ev_actions = [model.classes[i] for i in np.asarray(feats.action_logits).argmax(1)]
+        forward = [float(v) for v in np.asarray(feats.forward_prob)]
     named = [(p.hands, h) for p, h in zip(prompts, hands, strict=True) if p.hands != "none"]
     return ParaphraseResult(
         prompts=list(prompts),
@@ -219,4 +270,6 @@ def evaluate_paraphrases(
         if named
         else float("nan"),
         functional=checks,
+        evaluator_actions=ev_actions,
+        forward_prob=forward,
     )
