@@ -91,7 +91,10 @@ def test_scene_fine_tune_starts_as_the_shipped_model_then_follows_the_scene(ship
     assert result.step == 8 and result.checkpoint is not None
     net.eval()
     a, b = sample(scene_pipe, one[0]), sample(scene_pipe, one[1])
-    assert (a - b).abs().max() > 1e-4  # the output depends on the scene now (0 if unused)
+    # The output depends on the scene now. Unused, the two samples are the same computation
+    # and differ by exactly 0; 8 steps move a zero-started projection only a little (6.7e-5 in
+    # a fresh clone on 2 threads), so the bar sits far below that and far above 0.
+    assert (a - b).abs().max() > 1e-7
 
     # The checkpoint's spec rebuilds the same network (what the pipeline loads).
     rebuilt = build_backbone_from_spec(backbone_spec(net))
