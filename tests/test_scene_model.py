@@ -169,3 +169,23 @@ def test_no_scene_encoder_gives_the_plain_dit():
     assert set(model.dit.state_dict()) == set(plain.state_dict())
     assert model.config.context_dim == 0 and model.config.scene_dim == 0
     assert np.isclose(sum(p.numel() for p in model.encoder.parameters()), 0)
+
+
+def test_scene_checkpoint_spec_rebuilds_without_importing_the_scene_package(tmp_path):
+    """A loader that knows nothing of hoisynth.scene (a fresh process) rebuilds the network."""
+    import json
+    import subprocess
+    import sys
+
+    from hoisynth.models.registry import backbone_spec
+
+    spec = backbone_spec(SceneDiT(_tiny_dit(), build_scene_encoder("pointnet")))
+    (tmp_path / "spec.json").write_text(json.dumps(spec))
+    code = (
+        "import json, sys; from hoisynth.models.registry import build_backbone_from_spec; "
+        "assert 'hoisynth.scene' not in sys.modules; "
+        f"net = build_backbone_from_spec(json.load(open({str(tmp_path / 'spec.json')!r}))); "
+        "print(type(net).__name__)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "SceneDiT"

@@ -9,6 +9,7 @@ manipulation / grasping). ``*-tiny`` presets are small enough to train on a CPU 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 from typing import Any
 
 from torch import nn
@@ -27,6 +28,8 @@ BACKBONE_CLASSES: dict[str, tuple[type[nn.Module], type]] = {
 #: Backbone kinds defined in higher layers (e.g. ``scene_dit`` in :mod:`hoisynth.scene.model`):
 #: kind -> ``builder(spec) -> module``, registered by the module that defines them.
 SPEC_BUILDERS: dict[str, Any] = {}
+#: The module that registers each such kind (imported on first use).
+_KIND_MODULES = {"scene_dit": "hoisynth.scene.model"}
 
 _DIFFH2O_INTERACTION = {"base_channels": 512, "channel_mults": (2, 2, 2, 2), "emb_dim": 512}
 
@@ -153,13 +156,12 @@ def backbone_spec(net: nn.Module) -> dict[str, Any]:
 def build_backbone_from_spec(spec: dict[str, Any]) -> nn.Module:
     """Inverse of :func:`backbone_spec` (weights are loaded separately)."""
     kind = spec.get("kind") if isinstance(spec, dict) else None
+    if kind in _KIND_MODULES and kind not in SPEC_BUILDERS:
+        # Kinds defined in a higher layer register themselves on import: import it here so a
+        # checkpoint loads without the caller knowing which module defines its network.
+        importlib.import_module(_KIND_MODULES[kind])
     if kind in SPEC_BUILDERS and isinstance(spec.get("config"), dict):
         return SPEC_BUILDERS[kind](spec)
-    if kind == "scene_dit":
-        raise ModelConfigError(
-            "this checkpoint is a scene-conditioned model (scene_dit); import hoisynth.scene "
-            "before loading it"
-        )
     if kind not in BACKBONE_CLASSES or not isinstance(spec.get("config"), dict):
         raise ModelConfigError(
             f"backbone spec {spec!r} is invalid; expected {{'kind': one of "
