@@ -41,6 +41,11 @@ from hoisynth.text.prompt_code import HAND_SLOTS, prompt_code
         ("Lift the cup, set it down and lift it again.", None, "pick_place_repeat"),
         ("The person shakes the mug a few times.", None, "shake"),
         ("The person waves.", None, None),
+        # A drink that is poured is not drunk (found on a new sentence in session 7).
+        ("With both hands she tips it forward as if pouring out a drink.", "both", "pour"),
+        ("The person pours a drink from the bottle.", None, "pour"),
+        ("She takes a drink from the mug.", None, "drink"),
+        ("He drinks from the cup, then tips it over to empty it.", None, "drink"),
     ],
 )
 def test_parse_prompt(text: str, hands: str | None, action: str | None) -> None:

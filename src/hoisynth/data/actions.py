@@ -143,11 +143,18 @@ _ACTION_PATTERNS: tuple[tuple[str, re.Pattern[str]], ...] = tuple(
 )
 
 
+# "pours (out) a drink", "as if tipping out a drink": the drink is what is poured, not drunk.
+_POURED_DRINK = re.compile(
+    r"\b((?:pour|tip|tilt|empt)\w*(?: (?:it|them|out|over))*(?: (?:a|the|some|another|its|"
+    r"their|his|her|your))?) drinks?\b"
+)
+
+
 def parse_action_from_text(text: str) -> str | None:
     """The action class a prompt describes, or None when none is recognised (the order of the
     checks is in the module docstring). A bare "passes the X" with no hand named is a handover,
     as in DiffH2O's GRAB labels (their ``pass`` is handing to someone)."""
-    lowered = text.lower()
+    lowered = _POURED_DRINK.sub(r"\1 liquid", text.lower())
     if _HANDOVER.search(lowered):  # before passing: "passes it to the other hand, then offers
         return "handover"  # it to someone" ends with someone else holding it
     for name, pattern in _ACTION_PATTERNS:
