@@ -198,3 +198,22 @@ def test_squeeze_needs_contacts_that_press_against_each_other():
     # ... and a contact pair closer than the gap (one pad touching twice) is not a grasp
     assert not _closing_pairs(np.array([0, 0]), np.stack([left, left + 0.001]),
                               np.stack([into_from_left, into_from_right]), 1, cos60, 0.005)[0]  # fmt: skip
+
+
+def test_squeeze_presses_with_the_joints_proximal_to_the_contact():
+    """Which link of a finger each actuator moves first (the proximal squeeze presses a contact on
+    link k with the actuators of links <= k): the Allegro index's three flexion servos move links
+    0, 1, 2; the Shadow index's J3 servo link 0 and its J1+J2 tendon servo link 1 (from J2 on)."""
+    from hoisynth.sim.rollout import _act_link
+    from hoisynth.sim.scene import SceneConfig, build_scene
+
+    box = np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (0.0, 0.04)])
+    for name, expected in (("allegro", [0, 1, 2]), ("shadow", [0, 1])):
+        robot = load_robot(name, "right")
+        names = FrameIK(robot, None, IKWeights()).joint_names
+        scene = build_scene({"right": robot}, {"right": names}, box, np.zeros((0, 3), int), 1.0,
+                            SceneConfig())  # fmt: skip
+        m, hand = scene.model, scene.hands[0]
+        chain = [int(m.jnt_bodyid[m.joint("right/" + j).id]) for j in robot.flexion_joints["index"]]
+        acts, _geoms = hand.fingers["index"]
+        assert sorted(_act_link(m, a, chain) for a in acts) == expected, name

@@ -18,6 +18,10 @@ two frames, and the grasp controller updates:
   against each other lets both squeeze (a two-hand hold of a large object, where often one
   finger per hand reaches it). ``closure`` off: the previous rule, at least ``min_fingers``
   fingers of the hand touch, or both hands touch (``pair_grasp``).
+  With ``proximal_squeeze``, a finger that touches the object adds the offset only to the
+  joints proximal to its most distal touching link (those that press that contact); the joints
+  beyond it would only curl free links around the object (an opened hand's flat finger touching
+  with its base). A finger not touching yet (closing to its reference contact) closes all.
 
 - velocity feed-forward (``feedforward``): each position servo is commanded the interpolated
   target plus its lead (kv + joint damping) / kp times the target's velocity, which removes the
@@ -64,6 +68,7 @@ class ControlConfig:
     closure: bool = True
     closure_angle_deg: float = 60.0  # friction 2 gives a cone of atan(2) = 63 degrees
     closure_gap: float = 0.005  # sequence metres between the two contacts, at least
+    proximal_squeeze: bool = True
 
 
 @dataclass
@@ -190,6 +195,18 @@ def _closing_pairs(
     return out
 
 
+def _act_link(m: mujoco.MjModel, act: int, chain: list[int]) -> int:
+    """Most proximal link of ``chain`` (bodies of a finger's flexion joints) ``act`` moves."""
+    tid = int(m.actuator_trnid[act, 0])
+    if m.actuator_trntype[act] == mujoco.mjtTrn.mjTRN_JOINT:
+        b = int(m.jnt_bodyid[tid])
+        return chain.index(b) if b in chain else 0
+    adr, num = m.tendon_adr[tid], m.tendon_num[tid]
+    links = [chain.index(b) for w in range(adr, adr + num)
+             if (b := int(m.jnt_bodyid[m.wrap_objid[w]])) in chain]  # fmt: skip
+    return min(links) if links else 0
+
+
 def _run(
     scene: Scene,
     traj: Retargeting,
@@ -216,6 +233,8 @@ def _run(
         d.mocap_quat[h.mocap] = tr.root_quat[0]
     # finger lookup: geom -> (hand, finger slot)
     finger_of = np.full(m.ngeom, -1)
+    link_of = np.full(m.ngeom, -1)
+    act_link: list[np.ndarray] = []
     slots: list[tuple[int, list[int]]] = []
     ref_touch = []  # per slot: (T,) the reference finger touches, or None
     for k, (h, tr) in enumerate(zip(scene.hands, tracks, strict=True)):
@@ -223,11 +242,17 @@ def _run(
         for finger, (acts, geoms) in h.fingers.items():
             finger_of[geoms] = len(slots)
             slots.append((k, acts))
+            pre = f"{h.side}/"
+            chain = [int(m.jnt_bodyid[m.joint(pre + j).id]) for j in h.robot.flexion_joints[finger]]
+            link_of[geoms] = [chain.index(b) if b in chain else len(chain) - 1
+                              for b in m.geom_bodyid[geoms]]  # fmt: skip
+            act_link.append(np.array([_act_link(m, a, chain) for a in acts], int))
             j = tip_index.get(finger)
             ok = tr.touching is not None and j is not None and ctl.close_to_contact
             ref_touch.append(np.asarray(tr.touching[:, j], bool) if ok else np.zeros(T, bool))
     ref_touch = np.stack(ref_touch, 1) if ref_touch else np.zeros((T, 0), bool)
     squeeze = np.zeros(len(slots))
+    depth = np.full(len(slots), -1)  # per finger: most distal link touching the object, or -1
     slot_hand = np.array([k for k, _a in slots], int)
     leads = [_leads(m, h) if ctl.feedforward else np.zeros(len(h.actuators)) for h in scene.hands]
 
@@ -241,7 +266,14 @@ def _run(
                 d.ctrl[act] = float(np.dot(q[idx] + ld * qd[idx], coef))
         for s, (_k, acts) in enumerate(slots):
             if squeeze[s]:
-                d.ctrl[acts] += squeeze[s]
+                if ctl.proximal_squeeze and depth[s] >= 0:
+                    # press a touching finger with the joints proximal to its contact only:
+                    # the joints beyond it would curl free links around the object
+                    for a, link in zip(acts, act_link[s], strict=True):
+                        if link <= depth[s]:
+                            d.ctrl[a] += squeeze[s]
+                else:
+                    d.ctrl[acts] += squeeze[s]
         lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
         np.clip(d.ctrl, lo, hi, out=d.ctrl)
 
@@ -261,6 +293,9 @@ def _run(
         touching = np.zeros(len(slots), bool)
         f = finger_of[other[obj]]
         touching[f[f >= 0]] = True
+        depth[:] = -1
+        og = other[obj]
+        np.maximum.at(depth, f[f >= 0], link_of[og[f >= 0]])
         # hand-object contacts: which hand, where, and the normal pointing into the object
         sel = obj & (okind >= 3)
         who = okind[sel] - 3
