@@ -220,6 +220,16 @@ def bench_scene(
         typer.echo(format_probe(run_goal_probe(steps=steps, seed=seed)))
 
 
+def _named_folder(item: str, bare: bool = False) -> tuple[str, str]:
+    """``--model NAME=FOLDER`` as (name, folder); with ``bare`` a lone FOLDER names itself."""
+    if bare and "=" not in item:
+        return item, item
+    name, sep, folder = item.partition("=")
+    if not sep or not name or not folder:
+        raise HoisynthError(f"--model {item!r}: write NAME=FOLDER, e.g. scene=runs/scene")
+    return name, folder
+
+
 @scene_app.command(
     "train", context_settings={"allow_extra_args": True, "ignore_unknown_options": True}
 )
@@ -281,12 +291,7 @@ def scene_eval(
     from hoisynth._io import atomic_write_text
     from hoisynth.scene.evaluate import evaluate_scene_generation, format_scene_table
 
-    models = {}
-    for item in model or []:
-        name, sep, folder = item.partition("=")
-        if not sep or not name or not folder:
-            raise HoisynthError(f"--model {item!r}: write NAME=FOLDER, e.g. scene=runs/scene")
-        models[name] = folder
+    models = dict(_named_folder(item) for item in model or [])
     results = evaluate_scene_generation(list(data), models, split, num, seed)
     if out is not None:
         atomic_write_text(out, json.dumps(results, indent=2))
@@ -438,7 +443,7 @@ def bench_paraphrases(
     keys = ("n", "ar", "ar_evaluator", "ar_dir", "hands", "action_check_ok", "put_down_ok")
     rows, report = [], {}
     for spec in model:
-        name, folder = spec.split("=", 1) if "=" in spec else (spec, spec)
+        name, folder = _named_folder(spec, bare=True)
         pipe = HOIPipeline.from_pretrained(folder)
         res = evaluate_paraphrases(pipe, prompts, seed=seed, evaluator="default")
         subsets = {"all": res.summary(), "share nothing": res.summary(fair)}
@@ -1383,8 +1388,6 @@ def generate(
         from hoisynth.scene.generation import check_scene_generation
 
         scene_info = check_scene_generation(scene, checkpoint)
-    if checkpoint != "default":  # a scene model's network kind (scene_dit) is registered there
-        import hoisynth.scene.model  # noqa: F401
     if num_samples < 1:
         raise HoisynthError(f"--num-samples must be at least 1, got {num_samples}")
     num_threads = set_threads(threads)

@@ -149,6 +149,8 @@ class ParaphraseResult:
         hands_accuracy: share of the prompts naming hands whose named hands act.
         functional: per prompt, the functional checks of its motion
             (:func:`hoisynth.eval.functional.functional_metrics`; empty when not asked for).
+        evaluator_actions, forward_prob: per prompt, the motion-text evaluator's action and
+            its probability that the motion runs forward (empty without an evaluator).
     """
 
     prompts: list[ParaphrasePrompt]
@@ -163,8 +165,9 @@ class ParaphraseResult:
     def summary(self, mask: Sequence[bool] | None = None) -> dict[str, float]:
         """The figures of the prompts where ``mask`` is true (all by default): ``n``,
         ``ar`` (recognizer), ``ar_evaluator`` (the motion-text evaluator's action head) and
-        ``ar_dir`` (its action **and** read forward), ``hands`` (named hands act, over the prompts naming hands), the mean of each
-        functional check (NaN ones left out) and ``ar_dir_<action>`` per action."""
+        ``ar_dir`` (its action **and** read forward), ``hands`` (named hands act, over the
+        prompts naming hands), the mean of each functional check (NaN ones left out) and
+        ``ar_dir_<action>`` per action."""
         import numpy as np
 
         keep = [True] * len(self.prompts) if mask is None else list(mask)
@@ -195,25 +198,6 @@ class ParaphraseResult:
                 vals = np.array([self.functional[i][key] for i in idx], np.float64)
                 vals = vals[np.isfinite(vals)]
                 out[key] = float(vals.mean()) if vals.size else nan
-        return out
-
-    def functional_summary(self) -> dict[str, float]:
-        """Mean of each functional check over the prompts it applies to (NaN ones left out),
-        and ``action_accuracy_<action>`` per action class."""
-        import numpy as np
-
-        out: dict[str, float] = {}
-        for key in self.functional[0] if self.functional else []:
-            vals = np.array([row[key] for row in self.functional], np.float64)
-            vals = vals[np.isfinite(vals)]
-            out[key] = float(vals.mean()) if vals.size else float("nan")
-        for action in sorted({p.action for p in self.prompts}):
-            hits = [
-                r == p.action
-                for r, p in zip(self.recognized, self.prompts, strict=True)
-                if p.action == action
-            ]
-            out[f"action_accuracy_{action}"] = float(np.mean(hits))
         return out
 
 

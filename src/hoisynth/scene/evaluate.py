@@ -46,7 +46,6 @@ def evaluate_scene_generation(
     metrics plus ``goal_sequences``. An empty ``models`` measures the ground truth alone."""
     from tqdm import tqdm
 
-    import hoisynth.scene.model  # noqa: F401  (registers the scene_dit network kind)
     from hoisynth.data.index import DatasetIndex
     from hoisynth.data.sequence import HOISequence
     from hoisynth.hands import create

@@ -26,7 +26,6 @@ starting model's grasp stage, BPS basis and ``model.json`` with the trained full
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +33,6 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from hoisynth._io import atomic_write_text
 from hoisynth.errors import HoisynthError
 from hoisynth.scene.features import SceneInput, cached_scene_input, collate_scene_inputs
 from hoisynth.scene.format import Scene
@@ -241,21 +239,11 @@ def export_scene_model(run: str | Path, base: str | Path, dest: str | Path) -> P
     stage of the scene run ``run`` (its latest checkpoint: EMA weights + config)."""
     from hoisynth.pipeline.core import DEFAULT_MODEL_DIR
     from hoisynth.training.checkpoint import resolve_checkpoint
+    from hoisynth.training.two_stage import write_model_folder
 
     base = Path(DEFAULT_MODEL_DIR) if str(base) == "default" else Path(base)
-    dest = Path(dest)
     ckpt = resolve_checkpoint(run)
-    tmp = dest.with_name(dest.name + ".tmp-export")
-    shutil.rmtree(tmp, ignore_errors=True)
-    shutil.copytree(base / "grasp", tmp / "grasp")
-    (tmp / "full").mkdir(parents=True)
-    for name in ("config.json", "ema.safetensors"):
-        shutil.copy2(ckpt / name, tmp / "full" / name)
-    shutil.copy2(base / "bps.npz", tmp / "bps.npz")
     meta = json.loads((base / "model.json").read_text()) if (base / "model.json").is_file() else {}
     meta.update(scene_run=str(run), scene_checkpoint=ckpt.name)
-    atomic_write_text(tmp / "model.json", json.dumps(meta, indent=2))
-    if dest.exists():
-        shutil.rmtree(dest)
-    tmp.rename(dest)
-    return dest
+    stages = {"grasp": resolve_checkpoint(base / "grasp"), "full": ckpt}
+    return write_model_folder(dest, stages, base / "bps.npz", meta)

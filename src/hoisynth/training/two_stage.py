@@ -75,22 +75,42 @@ def train_two_stage(
     return out
 
 
+def write_model_folder(
+    dest: str | Path,
+    stages: dict[str, Path],
+    bps: Path | None = None,
+    meta: dict | None = None,
+) -> Path:
+    """Write a model folder atomically (a temporary folder renamed over ``dest``): per stage
+    name the EMA weights + config of its checkpoint folder, the BPS basis and ``model.json``."""
+    dest = Path(dest)
+    tmp = dest.with_name(dest.name + ".tmp-export")
+    shutil.rmtree(tmp, ignore_errors=True)
+    for stage, ckpt in stages.items():
+        (tmp / stage).mkdir(parents=True)
+        for name in ("config.json", "ema.safetensors"):
+            shutil.copy2(ckpt / name, tmp / stage / name)
+    if bps is not None and bps.is_file():
+        shutil.copy2(bps, tmp / "bps.npz")
+    if meta is not None:
+        atomic_write_text(tmp / "model.json", json.dumps(meta, indent=2))
+    if dest.exists():
+        shutil.rmtree(dest)
+    tmp.rename(dest)
+    return dest
+
+
 def export_model(run: str | Path, dest: str | Path) -> Path:
     """Copy the latest checkpoint of each stage (EMA weights + config only) into ``dest``."""
     from hoisynth.training.checkpoint import resolve_checkpoint
 
-    run, dest = Path(run), Path(dest)
-    tmp = dest.with_name(dest.name + ".tmp-export")
-    shutil.rmtree(tmp, ignore_errors=True)
-    for stage in ("grasp", "full"):
-        if stage == "grasp" and not (run / stage).exists():  # a single-stage model
-            continue
-        ckpt = resolve_checkpoint(run / stage)
-        (tmp / stage).mkdir(parents=True)
-        for name in ("config.json", "ema.safetensors"):
-            shutil.copy2(ckpt / name, tmp / stage / name)
-    if (run / "bps.npz").is_file():
-        shutil.copy2(run / "bps.npz", tmp / "bps.npz")
+    run = Path(run)
+    stages = {
+        stage: resolve_checkpoint(run / stage)
+        for stage in ("grasp", "full")
+        if stage != "grasp" or (run / stage).exists()  # a single-stage model has no grasp
+    }
+    meta = None
     if (run / "model.json").is_file():
         meta = json.loads((run / "model.json").read_text())
         if "lengths_by_action" not in meta and meta.get("data"):  # runs from before it existed
@@ -100,8 +120,4 @@ def export_model(run: str | Path, dest: str | Path) -> Path:
                 meta["lengths_by_action"] = action_lengths(meta["data"])
             except HoisynthError:
                 pass
-        atomic_write_text(tmp / "model.json", json.dumps(meta, indent=2))
-    if dest.exists():
-        shutil.rmtree(dest)
-    tmp.rename(dest)
-    return dest
+    return write_model_folder(dest, stages, run / "bps.npz", meta)
