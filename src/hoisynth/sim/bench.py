@@ -49,9 +49,10 @@ def _sequences(data: Path, split: str, num: int) -> list[Path]:
 
 def run_bench(
     data: Path, robots: list[str], num: int = 5, split: str = "test", trials: int = 10,
-    controls: bool = True,
+    controls: bool = True, grasp: str = "replay",
 ) -> list[BenchRow]:  # fmt: skip
-    """Simulate the first ``num`` sequences of ``split`` per robot (and the negative controls)."""
+    """Simulate the first ``num`` sequences of ``split`` per robot (and the negative controls);
+    ``grasp`` is :attr:`~hoisynth.sim.simulate.SimConfig.grasp`."""
     from hoisynth.sim.controls import offset_hands, open_hands
     from hoisynth.sim.motion import human_motion, load_sequence
     from hoisynth.sim.simulate import SimConfig, simulate
@@ -71,7 +72,7 @@ def run_bench(
                 sides = human_motion(seq).sides
                 t0 = time.perf_counter()
                 motion = human_motion(change(seq), sides=sides)
-                results.append(simulate(motion, robot, SimConfig(trials=trials)))
+                results.append(simulate(motion, robot, SimConfig(trials=trials, grasp=grasp)))
                 secs.append(time.perf_counter() - t0)
             rows.append(_row(robot, kind, results, secs))
     return rows

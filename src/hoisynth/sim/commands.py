@@ -17,12 +17,29 @@ from hoisynth.errors import HoisynthError
 __all__ = ["register"]
 
 RobotOption = Annotated[str, typer.Option("--robot", help="Robot hand: allegro or shadow.")]
+GraspOption = Annotated[
+    str,
+    typer.Option(
+        "--grasp",
+        help="synth: robot grasps synthesised at the holding frames; replay: the retargeted "
+        "human grasp (docs/physics.md).",
+    ),
+]
 
 
 def _out_file(out: Path, flag: str = "--out") -> None:
     from hoisynth._io import check_output_file
 
     check_output_file(out, flag)
+
+
+def _check_grasp(grasp: str) -> None:
+    from hoisynth.sim.grasp import GRASP_MODES
+
+    if grasp not in GRASP_MODES:
+        raise HoisynthError(
+            f"unknown grasp mode {grasp!r}; pass --grasp {' or '.join(GRASP_MODES)}"
+        )
 
 
 def _check_robot(robot: str) -> None:
@@ -63,6 +80,7 @@ def simulate_cmd(
     render: Annotated[
         Path | None, typer.Option(help="Also render trial 0 to this .gif (MuJoCo, offscreen).")
     ] = None,
+    grasp: GraspOption = "replay",
 ) -> None:
     """Retarget and simulate in MuJoCo: SR (both wordings, strict), HT, drop time, knocked."""
     import os
@@ -79,19 +97,27 @@ def simulate_cmd(
     from hoisynth.sim.simulate import SimConfig, simulate
 
     _check_robot(robot)
+    _check_grasp(grasp)
     if trials < 1:
         raise HoisynthError(f"--trials {trials}: need at least 1")
     if out is not None:
         _out_file(out)
     motion = human_motion(load_sequence(seq))
-    config = SimConfig(trials=trials, seed=seed)
+    config = SimConfig(trials=trials, seed=seed, grasp=grasp)
     result = simulate(motion, robot, config)
     m = result.metrics
     typer.echo(
         f"{seq.name} {robot} hands={','.join(result.sides) or 'none'} trials={trials}: "
         f"SR {m.sr:.2f} (lift {m.sr_lift:.2f}, track {m.sr_track:.2f}), "
         f"HT|success {m.ht_success_s:.2f} s, HT share {m.ht_share:.2f}, "
-        f"knocked {m.knocked_rate:.2f}; retarget {result.seconds['retarget']:.1f} s, "
+        f"knocked {m.knocked_rate:.2f}; grasp {grasp}"
+        + (
+            f" ({result.grasp['grasp_accepted']:.0f} of {result.grasp['grasp_windows']:.0f} "
+            "windows)"
+            if result.grasp
+            else ""
+        )
+        + f"; retarget {result.seconds['retarget']:.1f} s, "
         f"simulate {result.seconds['simulate']:.1f} s"
     )
     if out is not None:
@@ -111,6 +137,7 @@ def bench_sim_cmd(
     split: Annotated[str, typer.Option(help="Split of --data.")] = "test",
     trials: Annotated[int, typer.Option(help="Trials per sequence.")] = 10,
     controls: Annotated[bool, typer.Option(help="Also run the negative controls.")] = True,
+    grasp: GraspOption = "replay",
 ) -> None:
     """Seconds per sequence (10 trials) and SR/HT on ground truth and negative controls."""
     from hoisynth.sim.bench import format_bench, run_bench
@@ -118,7 +145,10 @@ def bench_sim_cmd(
     robots = [r.strip() for r in robot.split(",") if r.strip()]
     for r in robots:
         _check_robot(r)
-    rows = run_bench(data, robots, num=num, split=split, trials=trials, controls=controls)
+    _check_grasp(grasp)
+    rows = run_bench(
+        data, robots, num=num, split=split, trials=trials, controls=controls, grasp=grasp
+    )
     typer.echo(format_bench(rows))
 
 

@@ -7,6 +7,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from hoisynth.errors import HoisynthError
+from hoisynth.sim.grasp import GRASP_MODES, GraspConfig, synthesize_grasps
 from hoisynth.sim.metrics import (
     MetricConfig,
     SequenceMetrics,
@@ -25,10 +27,16 @@ __all__ = ["SimConfig", "SimResult", "simulate", "simulate_retargeted"]
 
 @dataclass
 class SimConfig:
-    """Everything ``simulate`` needs besides the motion and the robot."""
+    """Everything ``simulate`` needs besides the motion and the robot.
+
+    ``grasp``: ``synth`` replaces the holding windows' grasps by robot grasps synthesised at the
+    holding frames (:mod:`hoisynth.sim.grasp`), ``replay`` keeps the retargeted human grasp.
+    """
 
     trials: int = 10
     seed: int = 0
+    grasp: str = "replay"
+    grasp_config: GraspConfig = field(default_factory=GraspConfig)
     retarget: RetargetConfig = field(default_factory=RetargetConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
@@ -43,7 +51,9 @@ class SimResult:
         robot, sides: what was simulated (``sides`` may be empty: no hand near the object).
         metrics: aggregates over the trials; trials: per trial.
         retarget: retargeting diagnostics (:meth:`Retargeting.summary`).
-        seconds: wall time of retargeting and of simulating all trials.
+        seconds: wall time of retargeting (grasp synthesis included) and of simulating all
+            trials.
+        grasp: grasp synthesis summary (windows tried and accepted; empty for ``replay``).
         records: raw per-frame records (not serialised).
         trajectory: the retargeting that was simulated (not serialised).
     """
@@ -54,6 +64,7 @@ class SimResult:
     trials: list[TrialMetrics]
     retarget: dict[str, float]
     seconds: dict[str, float]
+    grasp: dict[str, float] = field(default_factory=dict)
     records: list[TrialRecord] = field(default_factory=list, repr=False)
     trajectory: Retargeting | None = field(default=None, repr=False)
 
@@ -76,6 +87,7 @@ class SimResult:
                 "metrics": self.metrics.as_dict(),
                 "retarget": self.retarget,
                 "seconds": self.seconds,
+                "grasp": self.grasp,
                 "trials": [asdict(t) for t in self.trials],
             }
         )
@@ -111,8 +123,14 @@ def simulate_retargeted(
 def simulate(motion: HumanMotion, robot: str, config: SimConfig | None = None) -> SimResult:
     """Retarget ``motion``'s hands to ``robot`` and simulate ``config.trials`` seeded trials."""
     config = config or SimConfig()
+    if config.grasp not in GRASP_MODES:
+        raise HoisynthError(f"unknown grasp mode {config.grasp!r}; pass --grasp synth or replay")
     t0 = time.perf_counter()
     traj = retarget(motion, robot, config.retarget)
+    grasp: dict[str, float] = {}
+    if config.grasp == "synth":
+        traj, report = synthesize_grasps(motion, traj, config.grasp_config)
+        grasp = report.summary()
     t1 = time.perf_counter()
     trials, records = simulate_retargeted(motion, traj, config)
     t2 = time.perf_counter()
@@ -123,6 +141,7 @@ def simulate(motion: HumanMotion, robot: str, config: SimConfig | None = None) -
         trials=trials,
         retarget=traj.summary(),
         seconds={"retarget": t1 - t0, "simulate": t2 - t1},
+        grasp=grasp,
         records=records,
         trajectory=traj,
     )
