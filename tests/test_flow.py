@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import scipy.stats
 import torch
@@ -84,6 +85,31 @@ def test_logit_normal_time_sampling():
     assert scipy.stats.kstest(u.double().numpy(), "uniform").pvalue > 0.01
     with pytest.raises(GenerativeConfigError):
         FlowConfig(time_sampling="beta")
+
+
+def test_detail_share_mixes_in_uniform_low_noise_times():
+    """A share ``s`` of the times uniform on [m, 1): the distribution function above m is
+    ``(1 - s) P_ln(tau <= x) + s (x - m) / (1 - m)`` (closed form of the mixture)."""
+    share, low = 0.3, 0.8
+    f = FlowMatching(FlowConfig(detail_share=share, detail_min=low))
+    tau = f.sample_time(40000, torch.Generator().manual_seed(1)).double().numpy()
+    assert ((tau > 0) & (tau < 1)).all()
+
+    def logit_normal_cdf(x):
+        return scipy.stats.norm.cdf(np.log(x / (1 - x)))
+
+    for x in (0.5, 0.85, 0.9, 0.95):
+        want = (1 - share) * logit_normal_cdf(x) + share * max(0.0, (x - low) / (1 - low))
+        assert abs(np.mean(tau <= x) - want) < 0.01, x
+    # detail_share 0 draws nothing extra: the same times as the plain logit-normal
+    plain = FlowMatching(FlowConfig()).sample_time(64, torch.Generator().manual_seed(2))
+    zero = FlowMatching(FlowConfig(detail_share=0.0)).sample_time(
+        64, torch.Generator().manual_seed(2)
+    )
+    assert torch.equal(plain, zero)
+    for bad in ({"detail_share": 1.5}, {"detail_share": -0.1}, {"detail_min": 1.0}):
+        with pytest.raises(GenerativeConfigError):
+            FlowConfig(**bad)
 
 
 def test_time_grid_uniform_and_shifted():

@@ -53,6 +53,13 @@ class FlowConfig:
         time_sampling: ``"logit_normal"`` (``tau = sigmoid(m + s n)``, ``n ~ N(0, 1)``;
             Esser et al. 2024) or ``"uniform"`` (eq. 2).
         logit_mean, logit_std: ``m`` and ``s``; (0, 1) is the setting Esser et al. recommend.
+        detail_share, detail_min: the share of training times drawn uniformly from
+            ``[detail_min, 1)`` instead (0 = none, the default and FlowHOI's setting). Why: the
+            last sampling steps return the network's clean estimate at ``tau`` >= 0.85, a regime
+            logit-normal(0, 1) visits in ~8 % of the steps; measured on the shipped model
+            (``hoisynth bench denoising``), its estimate there is 2-10x worse than the input
+            itself and erases fast motion (a shake's oscillations) even when the input is
+            the ground truth with 5 % noise.
         eps_guard: floor of ``a(tau)`` in x -> v conversions. 0.01 is below ``a`` at every
             evaluation point of a uniform Euler grid with up to 100 steps (last evaluation at
             ``tau = 1 - 1/K``), so default sampling is exact, while a v-space loss or a shifted grid
@@ -66,6 +73,8 @@ class FlowConfig:
     logit_mean: float = 0.0
     logit_std: float = 1.0
     eps_guard: float = 1e-2
+    detail_share: float = 0.0
+    detail_min: float = 0.8
 
     def __post_init__(self) -> None:
         if self.prediction not in FLOW_PREDICTIONS:
@@ -86,6 +95,10 @@ class FlowConfig:
             raise GenerativeConfigError(f"eps_guard must be > 0, got {self.eps_guard}")
         if not self.logit_std > 0.0:
             raise GenerativeConfigError(f"logit_std must be > 0, got {self.logit_std}")
+        if not 0.0 <= self.detail_share <= 1.0:
+            raise GenerativeConfigError(f"detail_share must be in [0, 1], got {self.detail_share}")
+        if not 0.0 < self.detail_min < 1.0:
+            raise GenerativeConfigError(f"detail_min must be in (0, 1), got {self.detail_min}")
 
 
 def _bc(tau: torch.Tensor | float, like: torch.Tensor) -> torch.Tensor:
@@ -154,13 +167,20 @@ class FlowMatching(TrainingLoss):
         generator: torch.Generator | None = None,
         device: torch.device | None = None,
     ) -> torch.Tensor:
-        """(B,) training times in (0, 1): logit-normal ``sigmoid(m + s n)`` or uniform."""
+        """(B,) training times in (0, 1): logit-normal ``sigmoid(m + s n)`` or uniform, a
+        ``detail_share`` of them uniform in ``[detail_min, 1)``."""
         gen_device = generator.device if generator is not None else device
         if self.config.time_sampling == "uniform":
             tau = torch.rand(batch, generator=generator, device=gen_device)
         else:
             n = torch.randn(batch, generator=generator, device=gen_device)
             tau = torch.sigmoid(self.config.logit_mean + self.config.logit_std * n)
+        if self.config.detail_share > 0.0:  # no extra draws otherwise: old runs stay exact
+            pick = torch.rand(batch, generator=generator, device=gen_device)
+            low = self.config.detail_min
+            u = torch.rand(batch, generator=generator, device=gen_device)
+            detail = low + (1.0 - low) * u
+            tau = torch.where(pick < self.config.detail_share, detail, tau)
         return tau.to(device) if device is not None else tau
 
     def training_step(
