@@ -157,8 +157,10 @@ def test_generate_with_a_scene_reads_it_then_says_the_model_has_no_scene_input(t
     path = sample_scene(1).save(tmp_path / "scene.json")
     out = tmp_path / "out"
     result = CliRunner().invoke(
-        app, ["generate", "The person lifts the mug.", "--scene", str(path), "--out", str(out)]
-    )
+        app,
+        ["generate", "The person lifts the mug.", "--scene", str(path), "--out", str(out),
+         "--scene-guidance", "off"],
+    )  # fmt: skip
     assert result.exit_code == 2 and "has no scene input" in result.output
     assert not out.exists()
     (tmp_path / "bad.json").write_text("{}")

@@ -278,7 +278,10 @@ def scene_eval(
     ],
     model: Annotated[
         list[str] | None,
-        typer.Option(help="NAME=FOLDER of a model folder; repeat for each model."),
+        typer.Option(
+            help="NAME=FOLDER of a model folder ('default': the shipped one); FOLDER@full or "
+            "FOLDER@goal runs it with scene guidance; repeat for each model."
+        ),
     ] = None,
     num: Annotated[int | None, typer.Option(help="Only the first N sequences of each.")] = None,
     split: Annotated[str, typer.Option(help="Dataset split.")] = "test",
@@ -1365,6 +1368,13 @@ def generate(
         Path | None,
         typer.Option(help="Scene file (.json/.npz scene, .ply/.obj mesh or points, 3DGS .ply)."),
     ] = None,
+    scene_guidance: Annotated[
+        str,
+        typer.Option(
+            help="With --scene: auto (guidance for a model without a scene input, the learned "
+            "encoder for a scene model), full, goal (straight path, no SDF) or off."
+        ),
+    ] = "auto",
 ) -> None:
     """Generate hand-object motion from text for an object mesh (or a built-in object)."""
     import json
@@ -1383,11 +1393,13 @@ def generate(
     jobs = _read_prompts(prompts) if prompts else [(text, None)]
     for prompt, _ in jobs:
         check_prompt(prompt)
-    scene_info = None
-    if scene is not None:  # read the file; refused when the model has no scene input
+    scene_info, guide_preset = None, None
+    if scene is not None:  # read the file, decide encoder and/or guidance, check the goals
         from hoisynth.scene.generation import check_scene_generation
 
-        scene_info = check_scene_generation(scene, checkpoint)
+        scene_info, guide_preset = check_scene_generation(
+            scene, checkpoint, scene_guidance, [p for p, _ in jobs]
+        )
     if num_samples < 1:
         raise HoisynthError(f"--num-samples must be at least 1, got {num_samples}")
     num_threads = set_threads(threads)
@@ -1408,6 +1420,11 @@ def generate(
         from hoisynth.scene.generation import scene_for_generation
 
         scene_batch, scene_meta = scene_for_generation(scene, scene_info["points"])
+    if guide_preset is not None:
+        from hoisynth.scene.format import load_scene
+
+        guided_scene = load_scene(scene)
+        scene_meta = {**scene_meta, "scene": guided_scene.to_dict()}
     if grasp_ref == "synth":  # with the model's own hand model (OpenHand or MANO)
         from hoisynth.hands import create
         from hoisynth.text.prompt import parse_prompt
@@ -1426,6 +1443,14 @@ def generate(
         for k, (prompt, obj) in enumerate(jobs):
             t1 = time.perf_counter()
             done = bar.n
+            if guide_preset is not None:  # the same weights, the scene used while sampling
+                from dataclasses import replace as _replace
+
+                from hoisynth.scene.guidance import SceneGuidance
+
+                config = _replace(
+                    config, scene_guidance=SceneGuidance(guided_scene, prompt, guide_preset)
+                )
             with _warnings_as_lines():
                 seqs = pipe.generate(
                     prompt, objects[obj or object_], num_samples, seed + k, config, reference,
@@ -1495,6 +1520,14 @@ def data_synth(
     actions: Annotated[
         str | None, typer.Option(help="Comma-separated action classes to restrict to.")
     ] = None,
+    obstacles_in_path: Annotated[
+        bool,
+        typer.Option(
+            "--obstacles-in-path/--no-obstacles-in-path",
+            help="With --scenes: every goal placement gets a box between the object and its "
+            "goal that the carry must clear (test scenes for collision rates).",
+        ),
+    ] = False,
 ) -> None:
     """Generate the synthetic HOI dataset (the embedded default training data)."""
     _check_output_folder(out)
@@ -1504,6 +1537,8 @@ def data_synth(
         raise HoisynthError("--num and --num-test must be >= 0")
     if not 0.0 <= goal_prob <= 1.0:
         raise HoisynthError(f"--goal-prob must be in [0, 1], got {goal_prob}")
+    if obstacles_in_path and not scenes:
+        raise HoisynthError("--obstacles-in-path needs --scenes (obstacles stand in scenes)")
     config = SynthConfig(
         num_train=num,
         num_test=num_test,
@@ -1514,6 +1549,7 @@ def data_synth(
         scenes=scenes,
         grasps_from=None if grasps_from is None else str(grasps_from),
         scene_goal_prob=goal_prob,
+        scene_obstacle_in_path=obstacles_in_path,
         actions=[a.strip() for a in actions.split(",")] if actions else None,
     )
     composer = None

@@ -25,6 +25,7 @@ vector, so the hands are posed once and each pass costs one grid query per hand.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -43,6 +44,18 @@ from hoisynth.geometry.mesh import ObjectMesh
 if TYPE_CHECKING:
     from hoisynth.geometry.sdf_grid import SDFGrid
     from hoisynth.hands.base import HandModel
+
+#: ``support(positions (T, 3)) -> (T,)``: the height of the surface under the object's base
+#: centre at each position (a scene's shelf board, box top or the table); None: the table, z = 0.
+Support = Callable[[np.ndarray], np.ndarray]
+
+
+def support_heights(support: Support | None, positions: np.ndarray) -> np.ndarray:
+    """(T,) heights of what the object rests on at positions (T, 3) (zeros without ``support``)."""
+    p = np.asarray(positions, np.float64).reshape(-1, 3)
+    if support is None:
+        return np.zeros(len(p))
+    return np.asarray(support(p), np.float64).reshape(len(p))
 
 
 @dataclass(frozen=True)
@@ -91,18 +104,19 @@ def unsupported_frames(
     lift: float = LIFT_M,
     speed: float = NEEDS_HAND_SPEED_M_S,
     angular_speed_deg: float = 30.0,
+    support: Support | None = None,
 ) -> np.ndarray:
     """(T,) bool: frames on which the object needs a hand: it is off the table (its lowest
-    vertex more than ``lift`` above z = 0) or moving (faster than ``speed`` m/s or
-    ``angular_speed_deg`` deg/s, central differences). An object resting on the table, wherever
-    it was put down, needs no hand."""
+    vertex more than ``lift`` above z = 0, or above ``support``'s surface under it) or moving
+    (faster than ``speed`` m/s or ``angular_speed_deg`` deg/s, central differences). An object
+    resting on the table (or a shelf), wherever it was put down, needs no hand."""
     from hoisynth.geometry.rotations import geodesic_angle
 
     rot = seq.object_rotations()
     trans = np.asarray(seq.object_transl, np.float64)
     verts = np.asarray(seq.object_vertices, np.float64)
     lowest = (verts @ rot[:, 2, :].T).min(axis=0) + trans[:, 2]  # z of R_t v, per frame
-    need = lowest > lift
+    need = lowest - support_heights(support, trans) > lift
     if seq.num_frames >= 3:
         vel = np.gradient(trans, axis=0) * seq.fps
         r = torch.as_tensor(rot, dtype=torch.float64)
@@ -142,6 +156,7 @@ def refine_contacts(
     sdf: SDFGrid | None = None,
     holders: tuple[str, ...] | None = None,
     vertices: dict[str, torch.Tensor] | None = None,
+    support: Support | None = None,
 ) -> HOISequence:
     """A copy of ``seq`` with hand translations refined (see the module docstring).
 
@@ -157,6 +172,8 @@ def refine_contacts(
             where no hand touches.
         vertices: side -> (T, V, 3) posed world vertices of ``seq``'s hands, when the caller
             has them (else the hands are posed here).
+        support: the height of what the object rests on (a scene's shelf; None: the table),
+            for "needs a hand" and where a released object comes down to.
     """
     from hoisynth.geometry.smoothing import gaussian_smooth
 
@@ -168,7 +185,7 @@ def refine_contacts(
         sdf = object_sdf(mesh, cfg)
     rot = seq.object_rotations()  # (T, 3, 3) object -> world
     trans_t, rot_t = _object_pose(seq, rot)
-    moved = unsupported_frames(seq, cfg.lift, cfg.speed, cfg.angular_speed_deg)
+    moved = unsupported_frames(seq, cfg.lift, cfg.speed, cfg.angular_speed_deg, support)
     moved[: max(int(grasp_frame), 0)] = False
     offsets = {s: np.zeros((seq.num_frames, 3)) for s in sides}
     # One forward pass: a change of translation moves every vertex by the same vector.
@@ -230,7 +247,7 @@ def refine_contacts(
     out = _with_offsets(seq, offsets)
     if cfg.settle_after_release:
         verts = {s: _shifted(base[s], offsets[s]) for s in sides}
-        out = _settle_after_release(out, verts, sdf, int(grasp_frame), cfg, needed)
+        out = _settle_after_release(out, verts, sdf, int(grasp_frame), cfg, needed, support)
     return out
 
 
@@ -259,6 +276,7 @@ def _settle_after_release(
     grasp_frame: int,
     cfg: RefineConfig,
     needed: int,
+    support: Support | None = None,
 ) -> HOISequence:
     """After the last frame a hand touches the object, the object stays where it was let go (a
     released object does not go on moving by itself). Let go higher than ``lift`` above the
@@ -277,7 +295,7 @@ def _settle_after_release(
         return seq
     last = grasp_frame + int(touching[-1])
     n = seq.num_frames
-    need = unsupported_frames(seq, cfg.lift, cfg.speed, cfg.angular_speed_deg)
+    need = unsupported_frames(seq, cfg.lift, cfg.speed, cfg.angular_speed_deg, support)
     if last >= n - 1 or not need[last + 1 :].any():
         return seq
     transl = np.asarray(seq.object_transl, np.float64).copy()
@@ -286,6 +304,7 @@ def _settle_after_release(
     orient[last + 1 :] = orient[last]
     rot = seq.object_rotations()[last]
     lowest = (np.asarray(seq.object_vertices, np.float64) @ rot.T)[:, 2].min() + transl[last, 2]
+    lowest -= float(support_heights(support, transl[last])[0])  # above what it comes down on
     hands = dict(seq.hands)
     if lowest > cfg.lift:
         per_frame = cfg.carry_speed / seq.fps

@@ -49,6 +49,7 @@ from hoisynth.geometry.mesh import ObjectMesh
 if TYPE_CHECKING:
     from hoisynth.geometry.sdf_grid import SDFGrid
     from hoisynth.hands.base import HandModel
+    from hoisynth.refine import Support
 
 __all__ = ["TrackConfig", "consistent_track", "hold_runs", "lift_above_table", "separate_hands"]
 
@@ -220,10 +221,14 @@ def consistent_track(
     text: str | None = None,
     sdf: SDFGrid | None = None,
     config: TrackConfig | None = None,
+    support: Support | None = None,
 ) -> HOISequence:
     """A copy of ``seq`` whose object moves only with the hands that hold it (see the module
-    docstring); ``metadata["contact_track"]`` records the holds found."""
+    docstring); ``metadata["contact_track"]`` records the holds found. ``support``: the height
+    of what the object rests on under each position (a scene's shelf board; None: the table),
+    which a put-down object is lowered onto instead of the table."""
     from hoisynth.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+    from hoisynth.refine import support_heights
     from hoisynth.text.prompt import parse_prompt, says_put_down
 
     cfg = config or TrackConfig()
@@ -306,12 +311,14 @@ def consistent_track(
             t_new[seg, 2] += np.maximum(-_lowest(mesh_v, rot_n[seg], t_new[seg]), 0.0)
             last = k == len(runs) - 1
             high = _lowest(mesh_v, rot_n[b : b + 1], t_new[b : b + 1])[0]
+            high -= support_heights(support, t_new[b])[0]
             if lower and high > cfg.lift and (b < t_n - 1 or (last and put_down)):
                 stop = b
                 if b >= t_n - 1:  # held to the end: it comes to rest a few frames before
                     stop = max(a, b - cfg.settle_frames)
                     rot_n[stop + 1 : b + 1], t_new[stop + 1 : b + 1] = rot_n[stop], t_new[stop]
                     high = _lowest(mesh_v, rot_n[stop : stop + 1], t_new[stop : stop + 1])[0]
+                    high -= support_heights(support, t_new[stop])[0]
                 n_req = int(np.ceil(high / cfg.lower_step))
                 n = int(np.clip(n_req, cfg.lower_frames, stop - a + 1))
                 ramp = _smoothstep((np.arange(a, b + 1) - (stop - n + 1) + 1) / n)
@@ -407,6 +414,7 @@ def consistent_track(
     rot_n, t_new = build_object(extra, lower=False)
     for k, (a, b) in enumerate(runs := _runs(carry)):
         high = _lowest(mesh_v, rot_n[b : b + 1], t_new[b : b + 1])[0]
+        high -= support_heights(support, t_new[b])[0]
         if high <= cfg.lift or (b >= t_n - 1 and not (k == len(runs) - 1 and put_down)):
             continue
         short = int(np.ceil(high / cfg.lower_step)) - (b - a + 1)
@@ -487,8 +495,9 @@ def consistent_track(
         before = {s: np.asarray(out.hands[s].transl, np.float64) for s in sides}
         given = {s: torch.as_tensor(final[s], dtype=torch.float32) for s in sides}
         out = refine_contacts(
-            out, mesh, hand_model, int(grasp_frame), pull_cfg, sdf=sdf, vertices=given
-        )
+            out, mesh, hand_model, int(grasp_frame), pull_cfg, sdf=sdf, vertices=given,
+            support=support,
+        )  # fmt: skip
         for s in sides:
             shift = np.asarray(out.hands[s].transl, np.float64) - before[s]
             final[s] = final[s] + shift[:, None]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 
 @dataclass
@@ -30,6 +31,10 @@ class GenerationConfig:
             static until a hand holds it, carried rigidly by the holding hand(s), put down on
             the table, hands above the table and apart
             (:func:`hoisynth.refine_track.consistent_track`).
+        scene_guidance: a scene guide (:class:`hoisynth.pipeline.scene_hooks.SceneGuide`, e.g.
+            ``hoisynth.scene.guidance.SceneGuidance(scene, text)``): scene-aware sampling with
+            the model's own weights (the object carried to the goal the prompt names, clear of
+            the scene's parts, put down on the goal's support). None: no scene guidance.
     """
 
     sampler: str | None = None
@@ -43,3 +48,4 @@ class GenerationConfig:
     postprocess: bool = True
     refine_contacts: bool = True
     contact_track: bool = True
+    scene_guidance: Any = None

@@ -321,8 +321,9 @@ class HOIPipeline:
         if join is None:  # single-stage model: the whole sequence in one pass
             cond_f = self.condition(text, mesh, num_samples, f_win, self.full, encoded)
             cond_f.frame_mask[:, n:] = False
+            guide = self._guide_callback(cfg, text, mesh, n_g, n, f_win, num_samples, seed)
             full_raw = self._sample_stage(
-                self.full, plans["full"], cond_f, f_len, cfg, gen, None, f_win, scene
+                self.full, plans["full"], cond_f, f_len, cfg, gen, guide, f_win, scene
             )[:, :n]
             n_g = detect_grasp_frames(full_raw, self.codec.config, n_g)
             hands = torch.as_tensor(np.arange(self.codec.config.object_dim, self.codec.dim))
@@ -368,21 +369,40 @@ class HOIPipeline:
         known[:, :n_g] = True
         cond_f = self.condition(text, mesh, num_samples, f_win, self.full, encoded)
         cond_f.frame_mask[:, n:] = False
+        callback = join.callback(values, known, n_g)
+        guide = self._guide_callback(cfg, text, mesh, n_g, n, f_win, num_samples, seed)
+        if guide is not None:  # scene guidance after the join (it sees the prefix in place)
+            callback = gs.compose(callback, guide)
         full_raw = self._sample_stage(
-            self.full,
-            plans["full"],
-            cond_f,
-            f_len,
-            cfg,
-            gen,
-            join.callback(values, known, n_g),
-            f_win,
-            scene,
+            self.full, plans["full"], cond_f, f_len, cfg, gen, callback, f_win, scene
         )
         full_raw = full_raw[:, :n]
         if join.exact_prefix:  # the prefix is exactly the grasp stage's output
             full_raw[:, :n_g] = prefix[:, :n_g]
         return StageOutputs(grasp_raw.double(), full_raw.double(), mesh, n_g, join.name, plans)
+
+    def _guide_callback(
+        self,
+        cfg: GenerationConfig,
+        text: str,
+        mesh: ObjectMesh,
+        n_g: int,
+        n: int,
+        window: int,
+        num: int,
+        seed: int,
+    ) -> gs.StepCallback | None:
+        """The scene guide's callback of the interaction stage (None without a guide)."""
+        if cfg.scene_guidance is None:
+            return None
+        from hoisynth.pipeline.scene_hooks import GuideContext
+
+        ctx = GuideContext(
+            text=text, features=self.codec.config, stage=self.full, grasp_frames=n_g, frames=n,
+            window=window, num_samples=num, object_position=self.object_position.copy(),
+            mesh=mesh, fps=self.fps, hand_model=self.hand_model, seed=int(seed),
+        )  # fmt: skip
+        return cfg.scene_guidance.sampling_callback(ctx)
 
     def _sample_stage(
         self,
@@ -469,6 +489,11 @@ class HOIPipeline:
             guidance_scale=self.resolve_guidance(cfg),
             join=res.join,
             grasp_guidance=grasp_reference is not None,
+            **(
+                {"scene_guidance": cfg.scene_guidance.describe()}
+                if cfg.scene_guidance is not None
+                else {}
+            ),
             postprocess={
                 "light": cfg.postprocess,
                 "refine_contacts": cfg.postprocess and cfg.refine_contacts,
@@ -547,15 +572,24 @@ class HOIPipeline:
             metadata={"generator": "hoisynth.pipeline"},
         )
         seq = self.codec.decode(features, template, reference_position=self.object_position)
+        # A scene guide says what the object rests on (a shelf board instead of the table).
+        support = None if cfg.scene_guidance is None else cfg.scene_guidance.support
         if cfg.postprocess:
             seq = postprocess(seq, mesh, n_g - 1)
             if cfg.refine_contacts:
                 from hoisynth.refine import refine_contacts
 
-                seq = refine_contacts(seq, mesh, self.hand_model, n_g - 1, sdf=sdf, holders=holders)
+                seq = refine_contacts(
+                    seq, mesh, self.hand_model, n_g - 1, sdf=sdf, holders=holders, support=support
+                )
             if cfg.contact_track:
                 from hoisynth.refine_track import consistent_track
 
-                seq = consistent_track(seq, mesh, self.hand_model, n_g - 1, text, sdf)
+                seq = consistent_track(
+                    seq, mesh, self.hand_model, n_g - 1, text, sdf, support=support
+                )
+            finish = getattr(cfg.scene_guidance, "finish", None)
+            if finish is not None:  # e.g. hands pushed out of the scene's parts
+                seq = finish(seq, self.hand_model)
         seq.validate()
         return seq

@@ -10,16 +10,40 @@ sample is measured against that scene with :func:`~hoisynth.scene.metrics.sequen
 (hand-scene and object-scene penetration with and without the table, goal reaching); the
 ground truth is measured the same way in its own scene. :func:`format_scene_table` prints the
 rows as a Markdown table (``hoisynth scene eval``).
+
+A model given as ``FOLDER@PRESET`` (``default@full``, ``default@goal``) runs with scene
+guidance (:mod:`hoisynth.scene.guidance`: the same weights, the scene used at sampling time);
+the same folder without ``@`` is the same model without the scene. Every row also gets ``ar``:
+the share of motions the shipped action recognizer reads as the sequence's action (a goal
+placement, ``move``, counts as ``lift_place``: the recognizer was trained before ``move``
+existed, and a goal placement is a lift, carry and put-down).
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from hoisynth.scene.metrics import sequence_scene_metrics, summarize
 
 GROUND_TRUTH = "ground truth"
+#: Actions the shipped recognizer does not know, read as the class it does.
+RECOGNIZED_AS = {"move": "lift_place"}
+
+
+def split_model_spec(spec: str | Path) -> tuple[str, str | None]:
+    """``"FOLDER@PRESET"`` -> (folder, preset); a folder without a known preset -> (folder, None)."""
+    from hoisynth.scene.guidance import PRESETS
+
+    folder, sep, preset = str(spec).rpartition("@")
+    if sep and preset in PRESETS and folder:
+        return folder, preset
+    if sep and folder and "/" not in preset:
+        raise ValueError(
+            f"unknown scene guidance preset {preset!r} in {spec!r}; use {' or '.join(PRESETS)}"
+        )
+    return str(spec), None
 
 
 def caption_of(texts: dict[str, list[str]]) -> str:
@@ -61,11 +85,23 @@ def evaluate_scene_generation(
         if not recs:
             raise SceneError(f"{folder} has no {split!r} sequences; pass a scene data set")
         records += [(folder, r) for r in recs]
-    pipes = {name: HOIPipeline.from_pretrained(path) for name, path in models.items()}
+    from hoisynth.scene.guidance import SceneGuidance
+
+    try:
+        specs = {name: split_model_spec(path) for name, path in models.items()}
+    except ValueError as exc:
+        raise SceneError(str(exc)) from exc
+    loaded: dict[str, Any] = {}
+    for folder, _ in specs.values():  # one pipeline per folder (with and without guidance)
+        if folder not in loaded:
+            loaded[folder] = HOIPipeline.from_pretrained(folder)
+    pipes = {name: loaded[folder] for name, (folder, _) in specs.items()}
     points = {
         name: int(p.full.config.data.options.get("scene_points", 1024)) for name, p in pipes.items()
     }
     cfg = GenerationConfig(steps=steps)
+    generated: dict[str, list[Any]] = {GROUND_TRUTH: [], **{n: [] for n in pipes}}
+    actions: list[str] = []
     hands: dict[str, Any] = {}
     rows: dict[str, list[dict[str, Any]]] = {GROUND_TRUTH: [], **{n: [] for n in pipes}}
     for folder, rec in tqdm(records, desc="scene eval", unit="seq", disable=not progress):
@@ -84,21 +120,54 @@ def evaluate_scene_generation(
         )
         centred = object_centred_scene(scene, gt)
         text = caption_of(gt.texts)
+        generated[GROUND_TRUTH].append(gt)
+        actions.append(str(gt.labels.get("action", "")))
         for name, pipe in pipes.items():
             batch = None
             if pipe.full.has_scene_input:
                 batch = collate_scene_inputs([cached_scene_input(centred, cache, points[name])])
-            seq = pipe.generate(text, gt.object_name, 1, seed, cfg, scene=batch)[0]
+            preset = specs[name][1]
+            run_cfg = cfg
+            if preset is not None:
+                run_cfg = replace(cfg, scene_guidance=SceneGuidance(centred, text, preset))
+            seq = pipe.generate(text, gt.object_name, 1, seed, run_cfg, scene=batch)[0]
+            generated[name].append(seq)
             rows[name].append(
                 sequence_scene_metrics(
                     seq, centred, pipe.hand_model, goal, frame_stride=frame_stride, obstacles=True
                 )
             )
+    ar = recognizer_accuracy(generated, actions)
     out = {}
     for name, r in rows.items():
         summary = summarize(r)
         summary["goal_sequences"] = float(sum("goal_success" in x for x in r))
+        summary["ar"] = ar[name]
         out[name] = summary
+    return out
+
+
+def recognizer_accuracy(
+    generated: dict[str, list[Any]], actions: list[str], recognizer: Any = None
+) -> dict[str, float]:
+    """``{row: AR}``: the share of each row's motions that ``recognizer`` (default: the shipped
+    one) reads as the action in ``actions`` (:data:`RECOGNIZED_AS` maps the classes it lacks);
+    NaN for a row whose actions it cannot read at all."""
+    import numpy as np
+
+    from hoisynth.eval.recognition import DEFAULT_RECOGNIZER, embed_sequences, load_recognizer
+
+    rec = recognizer or load_recognizer(DEFAULT_RECOGNIZER)
+    want = [RECOGNIZED_AS.get(a, a) for a in actions]
+    known = np.array([a in rec.classes for a in want])
+    out = {}
+    for name, seqs in generated.items():
+        if not seqs or not known.any():
+            out[name] = float("nan")
+            continue
+        _, logits = embed_sequences(rec, seqs)
+        got = [rec.classes[i] for i in np.asarray(logits).argmax(1)]
+        out[name] = float(np.mean([g == w for g, w, k in zip(got, want, known, strict=True) if k]))
     return out
 
 
@@ -112,6 +181,7 @@ COLUMNS = (
     ("object depth mean / worst (mm)", ("object_scene_max_depth_mm", "object_scene_worst_depth_mm"), "{:.1f} / {:.1f}"),
     ("goal success", "goal_success_rate", "{:.0%}"),
     ("goal distance (m)", "goal_distance_m", "{:.3f}"),
+    ("AR", "ar", "{:.2f}"),
 )  # fmt: skip
 
 
@@ -124,6 +194,7 @@ def format_scene_table(results: dict[str, dict[str, float]]) -> str:
         for _, key, fmt in COLUMNS:
             keys = key if isinstance(key, tuple) else (key,)
             vals = [s.get(k) for k in keys]
-            cells.append("-" if any(v is None for v in vals) else fmt.format(*vals))
+            bad = any(v is None or v != v for v in vals)  # missing or NaN
+            cells.append("-" if bad else fmt.format(*vals))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

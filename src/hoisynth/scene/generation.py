@@ -39,20 +39,53 @@ def model_scene_info(checkpoint: str | Path) -> dict[str, Any] | None:
     return {"encoder": encoder, "points": int(options.get("scene_points", 1024))}
 
 
-def check_scene_generation(scene_path: Path, checkpoint: str) -> dict[str, Any]:
-    """Read the scene file, then raise :class:`SceneError` when the model has no scene input;
-    returns :func:`model_scene_info` of a model that has one."""
+#: ``generate --scene-guidance`` choices: ``auto`` is guidance (preset ``full``) for a model
+#: without a scene input and the learned encoder alone for a scene model.
+GUIDANCE_CHOICES = ("auto", "full", "goal", "off")
+
+
+def check_scene_generation(
+    scene_path: Path, checkpoint: str, guidance: str = "auto", prompts: list[str] | None = None
+) -> tuple[dict[str, Any] | None, str | None]:
+    """Read the scene file and decide how the scene is used: ``(encoder info, guidance preset)``.
+
+    The encoder info (:func:`model_scene_info`) is None for a model without a scene input; the
+    preset is None when no guidance runs. ``guidance``: one of :data:`GUIDANCE_CHOICES`. Scene
+    guidance needs a scene file (.json/.npz with parts), not points or a mesh; ``off`` with a
+    model without a scene input is refused (the scene would be ignored). ``prompts``: each must
+    name a goal the scene has, or none (checked here, before the model loads)."""
     from hoisynth.scene.features import to_scene_points
 
-    to_scene_points(Path(scene_path), n_surface=2000)
+    if guidance not in GUIDANCE_CHOICES:
+        raise SceneError(
+            f"unknown --scene-guidance {guidance!r}; use {', '.join(GUIDANCE_CHOICES)}"
+        )
+    path = Path(scene_path)
+    to_scene_points(path, n_surface=2000)
     info = model_scene_info(checkpoint)
-    if info is None:
+    preset = None if guidance == "off" else guidance
+    if guidance == "auto":
+        preset = "full" if info is None else None
+    if preset is None and info is None:
         which = "the shipped model" if checkpoint == "default" else f"model folder {checkpoint}"
         raise SceneError(
-            f"{which} has no scene input (its interaction stage was trained without a scene); "
-            "run generate without --scene or pass a scene model (docs/scenes.md)"
+            f"{which} has no scene input and --scene-guidance is off, so the scene would be "
+            "ignored; leave --scene-guidance at auto (or full/goal), or pass a scene model"
         )
-    return info
+    if preset is not None:
+        from hoisynth.scene.guidance import resolve_goal
+
+        if not (path.suffix.lower() == ".json" or _is_scene_npz(path)):
+            raise SceneError(
+                f"scene guidance needs a scene file with parts (.json/.npz written by "
+                f"Scene.save), not {path.name}; use a scene model for points and meshes"
+            )
+        from hoisynth.scene.format import load_scene
+
+        scene = load_scene(path)
+        for text in prompts or []:
+            resolve_goal(text, scene)  # a place the scene lacks fails here, in one line
+    return info, preset
 
 
 def scene_for_generation(

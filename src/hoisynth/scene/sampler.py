@@ -157,3 +157,46 @@ def sample_scene(
         goals,
         name=f"scene_{rng.integers(1 << 30):09d}" if not isinstance(seed, int) else f"scene_{seed}",
     )
+
+
+def add_obstacle_in_path(
+    scene: Scene,
+    start: np.ndarray,
+    target: np.ndarray,
+    rng: np.random.Generator,
+    object_radius: float = 0.05,
+    clearance: float = 0.03,
+    tries: int = 30,
+) -> Scene | None:
+    """``scene`` with one more box (``path_box``) on the table between ``start`` and
+    ``target`` (base centres of the object, world frame), turned along the line between them:
+    6-10 cm wide, 8-12 cm across the path, 6-12 cm tall, at 35-65 % of the way, kept
+    ``clearance`` + the object's and its own radius away from both ends and ``clearance`` away
+    from every other part (the table aside). A carry path must then go over or around it. None
+    when no such box fits (the ends are too close, or the spot is taken)."""
+    s, g = np.asarray(start, float), np.asarray(target, float)
+    d = g[:2] - s[:2]
+    length = float(np.linalg.norm(d))
+    if length < 1e-6:
+        return None
+    yaw = float(np.arctan2(d[1], d[0]))
+    used = {p.label.split()[0] for p in scene.parts if p.label.endswith(" box")}
+    colour = next((c for c in COLOURS if c not in used), "grey")
+    others = [p for p in scene.parts if p.label != "table"]
+    for _ in range(tries):
+        half = np.array([rng.uniform(0.03, 0.05), rng.uniform(0.04, 0.06), rng.uniform(0.03, 0.06)])
+        r_xy = float(np.hypot(half[0], half[1]))
+        frac = float(rng.uniform(0.35, 0.65))
+        xy = s[:2] + frac * d
+        if min(frac, 1.0 - frac) * length < object_radius + r_xy + clearance:
+            continue
+        box = SceneBox(f"{colour} box", (xy[0], xy[1], half[2]), half, yaw, name="path_box")
+        if others:
+            probe = np.concatenate([box.corners(), box.center[None]])
+            other = Scene(others)
+            if np.min(other.sdf(probe)) < clearance:
+                continue
+            if any(np.min(box.sdf(p.corners())) < clearance for p in others):
+                continue
+        return Scene([*scene.parts, box], list(scene.goals), scene.name)
+    return None

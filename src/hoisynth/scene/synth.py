@@ -28,7 +28,7 @@ from scipy.spatial.transform import Rotation
 from hoisynth.scene.format import GoalRegion, Scene
 from hoisynth.scene.metrics import COLLISION_DEPTH, sequence_scene_metrics
 from hoisynth.scene.paths import choose_goal_point, plan_carry
-from hoisynth.scene.sampler import sample_scene, table_only
+from hoisynth.scene.sampler import add_obstacle_in_path, sample_scene, table_only
 from hoisynth.scene.texts import goal_texts
 
 if TYPE_CHECKING:
@@ -54,6 +54,9 @@ class SceneSynthConfig:
     tries: int = 6
     margin: float = 0.02
     max_depth: float = COLLISION_DEPTH
+    #: a goal placement gets a box between the object's start and its goal
+    #: (:func:`~hoisynth.scene.sampler.add_obstacle_in_path`) that the carry must clear
+    obstacle_in_path: bool = False
 
 
 def goal_action() -> str:
@@ -147,7 +150,8 @@ def compose_in_scene(
     """One sequence in a sampled scene (see the module docstring). ``compose`` is the
     generator's ``compose_sequence(spec, obj, grasps, kin, config, planner=None)``."""
     cfg = scene_config or SceneSynthConfig(
-        goal_prob=float(getattr(config, "scene_goal_prob", SceneSynthConfig.goal_prob))
+        goal_prob=float(getattr(config, "scene_goal_prob", SceneSynthConfig.goal_prob)),
+        obstacle_in_path=bool(getattr(config, "scene_obstacle_in_path", False)),
     )
     local = np.asarray(obj.mesh.vertices, float)
     checks: list[dict[str, Any]] = []
@@ -158,6 +162,9 @@ def compose_in_scene(
         if spec.action in GOAL_FROM and scene.goals and rng.random() < cfg.goal_prob:
             goal = scene.goals[int(rng.integers(len(scene.goals)))]
         planner = None
+        # The planner may add an obstacle between the start and the goal: the scene the
+        # sequence is checked against and saved with is the one it planned in.
+        planned = [scene]
         if goal is not None:
 
             def planner(
@@ -166,7 +173,15 @@ def compose_in_scene(
                 seq_rng: np.random.Generator,
                 _scene: Scene = scene,
                 _goal: GoalRegion = goal,
+                _rng: np.random.Generator = rng,
+                _planned: list[Scene] = planned,
             ) -> Choreography:
+                if cfg.obstacle_in_path:
+                    radius = float(np.linalg.norm(local[:, :2], axis=1).max())
+                    with_box = add_obstacle_in_path(_scene, start, _goal.center, _rng, radius)
+                    if with_box is None:
+                        raise _NoPlan()
+                    _scene = _planned[0] = with_box
                 return planner_or_raise(
                     plan_goal_choreography(
                         spec.active_hands, start, yaw, local, _scene, _goal, seq_rng, cfg.margin
@@ -180,6 +195,7 @@ def compose_in_scene(
         except _NoPlan:
             checks.append({"attempt": attempt, "why": "no carry path"})
             continue
+        scene = planned[0]
         ok, m = check_in_scene(seq, scene, kin.hand, goal, cfg.max_depth)
         if ok:
             return _finish(seq, scene, goal, m, attempt, obj, spec, rng)

@@ -88,6 +88,8 @@ class SynthConfig:
     grasps_from: str | None = None
     #: with ``scenes``: the chance that a lift-and-place sequence becomes a goal placement
     scene_goal_prob: float = 0.6
+    #: with ``scenes``: a goal placement gets a box between the object and its goal
+    scene_obstacle_in_path: bool = False
     #: restrict the drawn actions to these classes (None: all of ``ACTIONS``)
     actions: list[str] | None = None
 
