@@ -96,6 +96,13 @@ def test_fingers_on_one_face_and_an_opened_hand_get_no_grasp():
     out, report = synthesize_grasps(motion, traj, GraspConfig(blend_s=0.03))
     assert [g.reason for g in report.grasps] == ["no opposing contacts"]
     np.testing.assert_array_equal(out.hands["right"].joints, traj.hands["right"].joints)
+    flat, traj, _ik, _c, _r = _sphere_case(("thumb", "index"))
+    flat.finger_bend = {"right": np.zeros((3, 5))}  # the opened hand: every finger flat
+    out, report = synthesize_grasps(flat, traj, GraspConfig(blend_s=0.03))
+    assert [g.reason for g in report.grasps] == ["no bent finger near the surface"]
+    np.testing.assert_array_equal(out.hands["right"].joints, traj.hands["right"].joints)
+    flat.finger_bend = {"right": np.full((3, 5), 0.3)}  # bent: the pinch comes back
+    assert synthesize_grasps(flat, traj, GraspConfig(blend_s=0.03))[1].grasps[0].accepted
     far, traj, _ik, _c, _r = _sphere_case(("thumb", "index"), near_mm=30.0)
     out, report = synthesize_grasps(far, traj, GraspConfig(blend_s=0.03))
     assert not any(g.accepted for g in report.grasps)

@@ -12,7 +12,10 @@ the person uses and a bounded offset of the hand's root, so that
   retargeting's clearance to the table;
 - the palm moves at most ``max_shift`` and turns at most ``max_turn_deg`` from the retargeting
   (a hand 10 cm away is not pulled onto the object);
-- fingers the person does not use keep their retargeted angles.
+- fingers the person does not use keep their retargeted angles. A finger is used when its
+  skin is within ``near`` of the surface at the key frame and the person bends it (its three
+  joints rotated at least ``min_bend`` in all from the flat hand): a flat finger lying on the
+  object is not grasping it, and the opened-hand control (every finger flat) gets no grasp.
 
 The result is accepted only if the hand's contacts with the object at the solution include an
 *opposing pair* (:func:`opposing`): two contacts whose connecting line lies inside both friction
@@ -58,6 +61,9 @@ class GraspConfig:
     Attributes:
         near: a finger whose distal-segment skin is within this of the surface at the key frame
             is used (its pad is pressed onto the object); the others keep their angles.
+        min_bend: a finger counts as used only if its joints are rotated this much in all
+            (radians) from the flat hand (:attr:`HumanMotion.finger_bend`; the ground-truth
+            fingers that touch bend 0.24 rad or more, an opened hand's 0).
         touch: a frame belongs to a hand's window when some finger's skin is within this.
         lifted: the reference object counts as lifted above this height over its start.
         squeeze: depth the used pads are placed inside the surface.
@@ -72,6 +78,7 @@ class GraspConfig:
     """
 
     near: float = 0.02
+    min_bend: float = 0.15
     touch: float = 0.01
     lifted: float = 0.01
     squeeze: float = 0.003
@@ -346,8 +353,13 @@ def synthesize_grasps(
         ik = solver.ik
         finger_idx = [FINGER_ORDER.index(t.finger) for t in robot.tips]
         dist = world.contacts[side].distance[:, finger_idx]
+        bend = None
+        if world.finger_bend is not None and side in world.finger_bend:
+            bend = world.finger_bend[side][:, finger_idx]
         for a, b, k in _windows(world, side, cfg, scale, blend):
             used = [i for i in range(len(robot.tips)) if dist[k, i] < cfg.near * scale]
+            if bend is not None:
+                used = [i for i in used if bend[k, i] >= cfg.min_bend]
             q0 = np.zeros(ik.model.nq)
             q0[:3], q0[3:7] = tr.root_pos[k], tr.root_quat[k]
             q0[ik.qadr] = tr.joints[k]
@@ -355,7 +367,7 @@ def synthesize_grasps(
                           np.zeros((0, 3)), np.zeros(0), 0.0, 0.0, 0.0)  # fmt: skip
             report.grasps.append(g)
             if not used:
-                g.reason = "no finger near the surface"
+                g.reason = "no bent finger near the surface"
                 continue
             c = world.contacts[side]
             local = c.point[k, [finger_idx[i] for i in range(len(robot.tips))]]

@@ -67,6 +67,8 @@ class HumanMotion:
         object_name: the sequence's object name.
         parts: convex collision parts of the object (object frame), or None for its hull
             (:func:`hoisynth.sim.decompose.collision_parts`).
+        finger_bend: side -> (T, 5) per finger (:data:`FINGER_ORDER`), the summed rotation angle
+            of its three joints away from the flat hand (radians; 0 for an opened hand), or None.
     """
 
     fps: float
@@ -81,6 +83,7 @@ class HumanMotion:
     contacts: dict[str, FingerContacts] | None = None
     object_name: str = ""
     parts: list[np.ndarray] | None = None
+    finger_bend: dict[str, np.ndarray] | None = None
 
     @property
     def num_frames(self) -> int:
@@ -103,6 +106,7 @@ class HumanMotion:
             else {k: c.scaled(scale) for k, c in self.contacts.items()},
             object_name=self.object_name,
             parts=None if self.parts is None else [p * scale for p in self.parts],
+            finger_bend=self.finger_bend,
         )
 
     def object_points_local(self, points: np.ndarray) -> np.ndarray:
@@ -163,6 +167,7 @@ def human_motion(
         action=str(seq.labels.get("action", "")),
         object_name=str(seq.object_name or ""),
         parts=collision_parts(str(seq.object_name or ""), verts, faces),
+        finger_bend={side: _finger_bend(seq.hands[side].hand_pose) for side in outs},
     )
     mesh = trimesh.Trimesh(verts, faces, process=False)
     motion.contacts = {
@@ -179,6 +184,15 @@ def human_motion(
         if float(dist.min()) < near:
             motion.sides.append(side)
     return motion
+
+
+def _finger_bend(hand_pose: np.ndarray) -> np.ndarray:
+    """(T, 5) summed joint rotation angle per finger of a (T, 45) pose relative to the flat hand."""
+    from hoisynth.hands.openhand.skeleton import FINGER_JOINTS
+
+    pose = np.asarray(hand_pose, np.float64).reshape(-1, 15, 3)
+    angle = np.linalg.norm(pose, axis=2)  # (T, 15): skeleton joints 1..15
+    return np.stack([angle[:, [j - 1 for j in FINGER_JOINTS[f]]].sum(1) for f in FINGER_ORDER], 1)
 
 
 def _finger_contacts(
