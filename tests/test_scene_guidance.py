@@ -3,6 +3,8 @@ the support the post-processing puts the object on, obstacles in the path, the C
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -185,6 +187,12 @@ def test_settle_on_support_lowers_a_hovering_object_onto_the_board():
     np.testing.assert_allclose(out.object_transl[2:, 2], 0.2, atol=1e-6)
     np.testing.assert_allclose(out.object_transl[:2], seq.object_transl[:2])
     assert settle_on_support(seq, None) is seq
+    sunk = settle_on_support(
+        replace(seq, object_transl=transl - [0, 0, 0.007]), support_surface(_scene())
+    )
+    np.testing.assert_allclose(sunk.object_transl[2:, 2], 0.2, atol=1e-6)  # raised onto it
+    far = replace(seq, object_transl=transl + [0, 0, 0.02])  # 2.4 cm above: not resting
+    assert settle_on_support(far, support_surface(_scene())) is far
 
 
 def test_refine_needs_no_hand_for_an_object_resting_on_a_shelf():

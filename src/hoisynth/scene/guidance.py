@@ -451,9 +451,10 @@ def settle_on_support(
     seq: HOISequence, support: Callable[[np.ndarray], np.ndarray] | None, gap: float = 0.008
 ) -> HOISequence:
     """A copy of ``seq`` whose object, when it ends at rest (its last frames still) less than
-    ``gap`` above the surface under it, sits on that surface over those frames (the
+    ``gap`` above or below the surface under it, sits on that surface over those frames (the
     post-processing counts an object within its lift threshold as resting and leaves it there,
-    a few mm above a shelf board)."""
+    a few mm above a shelf board, or lowers it onto the board from a point beside the one it
+    ends at)."""
     if support is None:
         return seq
     t = np.asarray(seq.object_transl, np.float64)
@@ -462,7 +463,7 @@ def settle_on_support(
     rot = seq.object_rotations()[-1]
     lowest = float((np.asarray(seq.object_vertices, np.float64) @ rot.T)[:, 2].min() + t[-1, 2])
     drop = lowest - float(support(t[-1:])[0])
-    if not 0.0 < drop < gap:
+    if not (0.0 < abs(drop) < gap):
         return seq
     t = t.copy()
     t[first:, 2] -= drop
