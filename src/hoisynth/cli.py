@@ -402,9 +402,9 @@ def bench_eval(
 
     records = split_records(data, split)
     t0 = time.perf_counter()
-    seqs = [HOISequence.load(data / r["file"]) for r in records]
+    seqs = [HOISequence.load(data / r.file) for r in records]
     cfg = EvalConfig(physical=PhysicalConfig(pitch_m=pitch))
-    evaluate_all(seqs, [r["file"] for r in records], cfg, workers, f"eval {split}")
+    evaluate_all(seqs, [r.file for r in records], cfg, workers, f"eval {split}")
     total = time.perf_counter() - t0
     frames_total = sum(s.num_frames for s in seqs)
     typer.echo(
@@ -472,6 +472,44 @@ def bench_paraphrases(
 
         atomic_write_text(out, json.dumps(report, indent=1, default=float))
         typer.echo(f"wrote {out}")
+
+
+@bench_app.command("denoising")
+@user_errors
+def bench_denoising(
+    data: Annotated[Path, typer.Option(help="Dataset folder (its --split sequences are noised).")],
+    model: Annotated[
+        list[str], typer.Option(help="NAME=FOLDER (or a folder, or 'default'); repeatable.")
+    ] = ["default"],  # noqa: B006 - typer needs a list default
+    split: Annotated[str, typer.Option(help="Split of --data.")] = "test",
+    num: Annotated[int, typer.Option(help="First N sequences of the split.")] = 16,
+    taus: Annotated[str, typer.Option(help="Comma-separated flow times in (0, 1).")] = (
+        "0.5,0.7,0.8,0.9,0.95,0.98"
+    ),
+    groups: Annotated[bool, typer.Option(help="Also the ratio per feature group.")] = False,
+    seed: Annotated[int, typer.Option(help="Seed of the noise.")] = 0,
+) -> None:
+    """Error of the interaction stage's clean estimate against the identity x_tau / tau, per
+    noise level, on noised real sequences: where the network is worse than its own input, the
+    last sampling steps erase detail (docs/default_model.md)."""
+    from hoisynth.data.sequence import HOISequence
+    from hoisynth.eval.denoising import denoising_errors, format_denoising_table
+    from hoisynth.eval.records import split_records
+    from hoisynth.pipeline import HOIPipeline
+
+    try:
+        levels = [float(t) for t in taus.split(",") if t.strip()]
+    except ValueError:
+        raise HoisynthError(
+            f"--taus {taus!r}: give comma-separated numbers, e.g. 0.9,0.95"
+        ) from None
+    records = split_records(data, split)[: max(num, 1)]
+    seqs = [HOISequence.load(data / r.file) for r in records]
+    for spec in model:
+        name, folder = _named_folder(spec, bare=True)
+        rows = denoising_errors(HOIPipeline.from_pretrained(folder), seqs, levels, seed)
+        typer.echo(f"{name}: {len(seqs)} {split} sequences of {data}")
+        typer.echo(format_denoising_table(rows, groups))
 
 
 @bench_app.command("generate")
