@@ -23,7 +23,12 @@ from hoisynth.reconstruct.align import AlignConfig, align_grasp
 from hoisynth.reconstruct.carry import carry_object
 from hoisynth.reconstruct.fit import FitConfig, fit_hand
 from hoisynth.reconstruct.layouts import LAYOUTS, get_layout, to_hoisynth
-from hoisynth.reconstruct.tracks import HandKeypoints, TrackFormatError, load_tracks
+from hoisynth.reconstruct.tracks import (
+    HandKeypoints,
+    TrackFormatError,
+    TrackSequence,
+    load_tracks,
+)
 from hoisynth.reconstruct.transitions import detect_grasp, detect_release
 
 if TYPE_CHECKING:
@@ -375,7 +380,6 @@ def test_bench_fit_cache_reuses_only_fits_of_the_same_tracks(tmp_path: Path, han
     from dataclasses import replace
 
     from hoisynth.reconstruct.bench import cached_fits
-    from hoisynth.reconstruct.tracks import TrackSequence
 
     kp = _pose(hand, np.zeros((3, 3)), np.zeros((3, 45)), np.zeros((3, 3)))
     tracks = TrackSequence(fps=20.0, hands={"right": HandKeypoints(kp, np.ones(kp.shape[:2]))},
@@ -428,3 +432,49 @@ def test_release_after_a_slow_set_down_and_a_fast_pull_back() -> None:
     supported = np.zeros(T, bool)
     supported[45:53] = True
     assert detect_release(pos, closed, grasp=10, fps=fps, supported=supported) == 50
+
+
+def _carry_tracks(hand: HandModel, gap: tuple[int, int]) -> tuple[TrackSequence, ObjectMesh]:
+    """A pinching right hand, palm down, comes down onto a box (still at 12-16), lifts it,
+    carries it 30 cm sideways at a steady speed (22-44), sets it down (52), lets go and leaves
+    (3 s at 20 fps); frames gap[0]..gap[1] are not observed (out of view: NaN, confidence 0)."""
+    T = 60
+    pinch = np.asarray(openhand_pose("pinch"))
+    t = np.arange(T)
+    x = np.interp(t, [0, 12, 22, 44, 59], [0.2, 0.0, 0.0, -0.3, -0.3])
+    z = np.interp(t, [0, 12, 16, 22, 44, 52, 54, 59], [0.15, 0, 0, 0.15, 0.15, 0, 0, 0.15])
+    down = np.tile([-np.pi / 2, 0.0, 0.0], (T, 1))  # the palm (+y in the hand) faces down
+    kp = _pose(hand, down, np.tile(pinch, (T, 1)), np.stack([x, 0 * t, z], 1))
+    tips = kp[12, [4, 8, 12, 16, 20]]  # the box's top 1 mm under the lowest tip, at rest
+    box = trimesh.creation.box(extents=(0.3, 0.3, 0.06))
+    conf = np.ones(kp.shape[:2])
+    kp[gap[0] : gap[1] + 1], conf[gap[0] : gap[1] + 1] = np.nan, 0.0
+    tracks = TrackSequence(
+        fps=20.0, hands={"right": HandKeypoints(kp, conf)},
+        object_initial_transl=np.array([*tips[:, :2].mean(0), tips[:, 2].min() - 0.031]),
+        object_initial_orient=np.zeros(3), name="carry",
+    )  # fmt: skip
+    return tracks, ObjectMesh(np.asarray(box.vertices), np.asarray(box.faces))
+
+
+def test_hand_out_of_view_for_30_percent_in_one_gap_is_filled(hand: HandModel) -> None:
+    from hoisynth.reconstruct.pipeline import FilterConfig, ReconstructConfig, reconstruct
+
+    tracks, mesh = _carry_tracks(hand, (24, 41))  # 18 of 60 frames, while carrying
+    truth = _carry_tracks(hand, (0, -1))[0].hands["right"].keypoints
+    cfg = ReconstructConfig(fit=FitConfig(steps=40), sdf_resolution=32)
+    rec = reconstruct(tracks, mesh, hand, cfg)
+    assert rec.accepted, rec.reason
+    assert rec.sequence.metadata["filled_frames"] == {"right": [[24, 41]]}
+    fit = rec.fits["right"]
+    np.testing.assert_array_equal(np.flatnonzero(fit.filled), np.arange(24, 42))
+    # the filled frames follow the carry (steady, straight here): within 1 cm of the truth
+    assert np.linalg.norm(fit.joints[24:42] - truth[24:42], axis=-1).mean() < 0.01
+    grasp = next(g for s, g, _ in rec.holds if s == "right")
+    assert abs(grasp - 12) <= 2, grasp
+    # the object is carried through the gap: it ends up where the hand set it down
+    assert abs(rec.sequence.object_transl[-1][0] - (tracks.object_initial_transl[0] - 0.3)) < 0.02
+    # a gap longer than the limit rejects the recording, naming the gap
+    short = ReconstructConfig(fit=cfg.fit, sdf_resolution=32, filters=FilterConfig(max_gap_s=0.5))
+    rej = reconstruct(tracks, mesh, hand, short, fits=rec.fits)
+    assert not rej.accepted and "unobserved for 0.9 s in one gap" in rej.reason

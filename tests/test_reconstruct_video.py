@@ -146,6 +146,17 @@ def test_lift_recovers_metric_keypoints_from_exact_landmarks(hand: HandModel) ->
                                 - gt[:, palm_ids].mean(1), axis=-1)
               for n, k in (("shape", kp6), ("palm", kp7))}  # fmt: skip
     assert centre["palm"].max() < 1e-3 and centre["shape"].mean() > 0.01, centre
+    # world landmarks whose wrist sits 3 cm off in depth (as MediaPipe's do on rendered hands,
+    # its image landmark right): the model's rigid palm, posed on the image, puts the wrist
+    # and the other palm keypoints where they are; the fingers follow their bases
+    off = lm.world["right"].copy()
+    off[:, 0, 2] += 0.03
+    shifted = Landmarks(lm.image, {"right": off, "left": lm.world["left"]}, lm.score)
+    palm = {"right": rest_keypoints(hand, "right", size)}
+    wrist = {n: np.linalg.norm(lift_landmarks(shifted, cam, size, smooth=1, palm=pm)[0]["right"]
+                               .keypoints[:, palm_ids] - gt[:, palm_ids], axis=-1).max(1)
+             for n, pm in (("shape", None), ("palm", palm))}  # fmt: skip
+    assert wrist["palm"].max() < 1e-3 and wrist["shape"].mean() > 0.01, wrist
     # 2 px landmark noise: a few mm laterally, more in depth; the running median helps
     noisy = _synthetic_landmarks(cam, gt, offset_deg=25.0, size=size, pixel_noise=2.0)
     e = {s: np.linalg.norm(lift_landmarks(noisy, cam, size, smooth=s)[0]["right"].keypoints - gt,
@@ -302,10 +313,13 @@ def test_bench_camera_and_table() -> None:
     np.testing.assert_allclose(np.linalg.norm(eye - target[0, 0]), 0.7)
     np.testing.assert_allclose(np.degrees(np.arcsin((eye - target[0, 0])[2] / 0.7)), 55.0)
     row = dict(side="right", frames=10, found=1.0, error_2d_px=2.0, mpjpe_lift=20.0,
-               mpjpe_fit=18.0, mpjpe_fit_root=25.0, object_err_held_cm=1.0, accepted=True,
+               mpjpe_fit=18.0, mpjpe_fit_root=25.0, filled=0.0, mpjpe_filled=np.nan,
+               object_err_held_cm=1.0, accepted=True,
                reason="", ms_per_frame=100.0)  # fmt: skip
     rows = [VideoBenchRow(name="a", grasp_err=1.0, release_err=5.0, **row),
-            VideoBenchRow(name="b", grasp_err=4.0, release_err=0.0, **{**row, "mpjpe_fit": 30.0}),
+            VideoBenchRow(name="b", grasp_err=4.0, release_err=0.0,
+                          **{**row, "mpjpe_fit": 30.0, "filled": 0.3, "mpjpe_filled": 60.0}),
             VideoBenchRow(name="c", grasp_err=np.inf, release_err=np.inf, **row)]  # fmt: skip
     last = format_video_table(rows).splitlines()[-1]
     assert "| 22.0 |" in last and "33% within +-3 | 33% within +-3" in last and "3/3" in last
+    assert "| 10%, 60.0 |" in last  # filled frames: mean share, MPJPE where there are any

@@ -30,7 +30,7 @@ from hoisynth.geometry import rotations
 from hoisynth.hands.base import HandModel
 from hoisynth.reconstruct.tracks import HandKeypoints
 
-__all__ = ["FitConfig", "HandFit", "fit_hand", "kabsch"]
+__all__ = ["FitConfig", "HandFit", "fill_gaps", "fit_hand", "gap_runs", "kabsch"]
 
 #: Keypoints that only the wrist rotation moves (wrist, thumb1, index1, middle1, ring1, pinky1).
 PALM_KEYPOINTS: tuple[int, ...] = (0, 1, 5, 9, 13, 17)
@@ -93,6 +93,12 @@ class HandFit:
         """(T, 3, 3) wrist rotation matrices."""
         return Rotation.from_rotvec(self.global_orient).as_matrix()
 
+    @property
+    def filled(self) -> np.ndarray:
+        """(T,) bool: frames without any confident keypoint (the hand out of view), whose pose
+        was filled in from the nearest observed frames (:func:`fill_gaps`), not fitted."""
+        return ~np.isfinite(self.error)
+
 
 def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     """The rotation R (3, 3) minimising sum w |R (source - mean) - (target - mean)|^2.
@@ -147,6 +153,32 @@ def _interp(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     idx = np.flatnonzero(known)
     t = np.arange(len(values))
     return np.stack([np.interp(t, idx, values[idx, d]) for d in range(values.shape[1])], 1)
+
+
+def gap_runs(missing: np.ndarray) -> list[tuple[int, int]]:
+    """The runs ``(first, last)`` (inclusive) of True in a (T,) bool array, in time order."""
+    m = np.concatenate([[False], np.asarray(missing, bool), [False]])
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return [(int(a), int(b) - 1) for a, b in zip(d[::2], d[1::2], strict=True)]
+
+
+def fill_gaps(
+    global_orient: np.ndarray, hand_pose: np.ndarray, transl: np.ndarray, observed: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hand's parameters in unobserved frames from the observed ones: in a gap between two
+    observed frames the wrist rotation is slerped and the translation and finger pose are
+    interpolated linearly; before the first / after the last observed frame they are held.
+    Arrays are (T, 3), (T, 45), (T, 3); ``observed`` (T,) bool with at least one True."""
+    known = np.flatnonzero(observed)
+    if len(known) == len(observed):
+        return global_orient, hand_pose, transl
+    t = np.clip(np.arange(len(observed)), known[0], known[-1])
+    if len(known) == 1:
+        orient = np.repeat(global_orient[known], len(observed), axis=0)
+    else:
+        orient = Slerp(known, Rotation.from_rotvec(global_orient[known]))(t).as_rotvec()
+    orient[known] = global_orient[known]
+    return orient, _interp(hand_pose, observed), _interp(transl, observed)
 
 
 def fit_hand(
@@ -229,6 +261,12 @@ def fit_hand(
         orient = rotations.matrix_to_axis_angle(rot)
         if limits:
             full = hand.clamp_to_limits(full, side)
+        observed = conf.sum(1) > 0
+        if not observed.all():  # frames out of view: from the nearest observed ones
+            o, p, d = fill_gaps(orient.double().numpy(), full.double().numpy(),
+                                transl.double().numpy(), observed)  # fmt: skip
+            orient, full = torch.as_tensor(o, dtype=dtype), torch.as_tensor(p, dtype=dtype)
+            transl = torch.as_tensor(d, dtype=dtype)
         joints = hand(orient, full, transl, scale=log_scale.exp(), side=side,
                       keypoints_only=True).joints  # fmt: skip
         dist = (joints - target).norm(dim=-1).double().numpy()

@@ -21,7 +21,7 @@ from hoisynth.geometry.sdf_grid import SDFGrid
 from hoisynth.hands.base import HandModel
 from hoisynth.reconstruct.align import AlignConfig, AlignResult, align_grasp, merge_alignments
 from hoisynth.reconstruct.carry import Hold, carry_object, rigid_motion
-from hoisynth.reconstruct.fit import PALM_KEYPOINTS, FitConfig, HandFit, fit_hand
+from hoisynth.reconstruct.fit import PALM_KEYPOINTS, FitConfig, HandFit, fit_hand, gap_runs
 from hoisynth.reconstruct.tracks import TrackSequence
 from hoisynth.reconstruct.transitions import TransitionConfig, detect_grasp, detect_release
 
@@ -36,7 +36,11 @@ class FilterConfig:
 
     Attributes:
         min_keypoints: a frame is observed with at least this many confident keypoints.
-        max_missing_fraction: more unobserved frames than this rejects the sequence.
+        max_gap_s: a run of unobserved frames (the hand out of view, not detected) longer than
+            this rejects the sequence; shorter gaps are filled by the fit from the frames
+            around them (:func:`~hoisynth.reconstruct.fit.fill_gaps`) and flagged in the
+            output's ``metadata["filled_frames"]``.
+        max_missing_fraction: more unobserved frames than this in all rejects the sequence.
         max_fit_error: median keypoint error of the fit above this rejects it.
         max_penetration: deepest hand-vertex penetration while holding (95th percentile over
             the held frames) above this rejects it.
@@ -45,7 +49,8 @@ class FilterConfig:
     """
 
     min_keypoints: int = 15
-    max_missing_fraction: float = 0.2
+    max_gap_s: float = 3.0
+    max_missing_fraction: float = 0.5
     max_fit_error: float = 0.03
     max_penetration: float = 0.01
     max_jerk: float = 1000.0
@@ -186,6 +191,11 @@ def reconstruct(
         observed = (h.confidence >= config.fit.min_confidence).sum(1) >= flt.min_keypoints
         missing = 1.0 - observed.mean()
         info[f"missing_{side}"] = round(float(missing), 4)
+        gap = max((b - a + 1 for a, b in gap_runs(~observed)), default=0) / fps
+        info[f"longest_gap_s_{side}"] = round(float(gap), 3)
+        if gap > flt.max_gap_s:
+            return reject(f"{side} hand: unobserved for {gap:.1f} s in one gap (fewer than "
+                          f"{flt.min_keypoints} confident keypoints; max {flt.max_gap_s:g} s)")  # fmt: skip
         if missing > flt.max_missing_fraction:
             return reject(f"{side} hand: {missing:.0%} of frames have fewer than "
                           f"{flt.min_keypoints} confident keypoints (max "
@@ -314,7 +324,9 @@ def reconstruct(
         texts={"simple": [tracks.text] if tracks.text else [], "detailed": [], "grasp": []},
         labels=labels,
         metadata={"source": "hoisynth.reconstruct", "tracks": tracks.name,
-                  "object_poses_given": bool(given)},
+                  "object_poses_given": bool(given),
+                  "filled_frames": {s: [list(r) for r in gap_runs(f.filled)]
+                                    for s, f in fits.items()}},
     )  # fmt: skip
     # 4. filters on the result
     out = Reconstruction(tracks.name, seq, True, "", fits, holds, alignment, info)

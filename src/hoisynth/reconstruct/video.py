@@ -13,9 +13,11 @@ wheel carries Google's Apache-2.0 ``hand_landmarker.task``). Steps:
    (``hand_size``, the total length of its 20 bones; one scale per hand and recording, the
    median over frames) and turned by the rotation that best reprojects them onto the image
    landmarks (PnP, :func:`solve_pose`; MediaPipe's own orientation is 10-45 deg off on rendered
-   hands). The position (the root depth) comes from the hand model's rigid palm at that size:
-   the six palm keypoints, oriented like the lifted ones, posed by PnP on their six image
-   landmarks. The per-frame translations are smoothed over time (a median of 5 frames), the
+   hands). The palm (and the root depth) comes from the hand model's rigid palm at that
+   size: its six palm keypoints, oriented like the lifted ones, posed by PnP on their six image
+   landmarks, replace the lifted ones, and each finger is moved with its base
+   (:func:`attach_fingers`; MediaPipe's wrist sits 3-6 cm off the model's, mostly in depth).
+   The per-frame translations are smoothed over time (a median of 5 frames), the
    keypoints are moved into the world by the camera's extrinsics.
 3. The keypoints, with the handedness score as confidence (0 where no hand was found), become a
    :class:`~hoisynth.reconstruct.tracks.TrackSequence` and go through the tracks back end
@@ -338,6 +340,21 @@ def hand_size_of(points: np.ndarray) -> np.ndarray:
     return np.linalg.norm(points[..., b, :] - points[..., a, :], axis=-1).sum(-1)
 
 
+#: The keypoints of each finger beyond its base (thumb: 2-4 beyond 1, index: 6-8 beyond 5, ...).
+FINGER_CHAINS: dict[int, tuple[int, ...]] = {b: (b + 1, b + 2, b + 3) for b in (1, 5, 9, 13, 17)}
+
+
+def attach_fingers(points: np.ndarray, palm: np.ndarray) -> np.ndarray:
+    """(21, 3) keypoints with their six palm keypoints (wrist, thumb base, finger bases;
+    :data:`~hoisynth.reconstruct.fit.PALM_KEYPOINTS`) replaced by ``palm`` (6, 3) and each
+    finger's chain moved with its base (the finger's shape kept)."""
+    out = np.array(points, np.float64, copy=True)
+    out[list(PALM_KEYPOINTS)] = palm
+    for b, chain in FINGER_CHAINS.items():
+        out[list(chain)] = points[list(chain)] - points[b] + out[b]
+    return out
+
+
 def solve_translation(world: np.ndarray, image: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
     """The translation tau (3,) putting (21, 3) camera-axis points ``world + tau`` on their
     (21, 2) pixels: linear least squares on ``q_x - x q_z = 0``, ``q_y - y q_z = 0`` with
@@ -400,10 +417,11 @@ def lift_landmarks(
             or ``"landmarks"`` (the world landmarks' own orientation, only the translation
             solved, :func:`solve_translation`).
         palm: side -> (21, 3) the hand model's rest keypoints at the hand's size
-            (:func:`rest_keypoints`): the hand's position then comes from its rigid palm
-            (wrist, thumb base, four finger bases), posed by PnP on those six image landmarks,
-            not from the world landmarks' shape (whose PnP depth is 3-15 % too far on
-            rendered hands). None: from the world landmarks.
+            (:func:`rest_keypoints`): the hand's palm then is the model's rigid palm (wrist,
+            thumb base, four finger bases), posed by PnP on those six image landmarks, with
+            the lifted fingers attached to it (:func:`attach_fingers`); not the world
+            landmarks' shape, whose PnP depth is 3-15 % too far and whose wrist sits 3-6 cm
+            off the model's on rendered hands. None: from the world landmarks.
 
     Returns:
         side -> :class:`HandKeypoints` (hoisynth's 21; MediaPipe's order is the same), and
@@ -439,11 +457,11 @@ def lift_landmarks(
                 local[t] = pts @ r.T
             else:
                 local[t], tau[t] = pts, solve_translation(pts, uv[t], k)
-            if template is not None:  # the palm's centre from the model's rigid palm
+            if template is not None:  # the model's rigid palm, posed on its image landmarks
                 p = local[t][list(PALM_KEYPOINTS)]
                 turned = template @ kabsch(template, p - p.mean(0)).T
-                _, centre = solve_pose(turned, uv[t][list(PALM_KEYPOINTS)], k)
-                tau[t] = centre - p.mean(0)
+                r_palm, tau[t] = solve_pose(turned, uv[t][list(PALM_KEYPOINTS)], k)
+                local[t] = attach_fingers(local[t] - p.mean(0), turned @ r_palm.T)
         if smooth > 1:  # the running median over the found frames (depth is noisy per frame)
             tau[idx] = median_filter(tau[idx], size=(smooth, 1), mode="nearest")
         world = camera.to_world(local + tau[:, None])

@@ -117,6 +117,8 @@ class VideoBenchRow:
     mpjpe_lift: float
     mpjpe_fit: float
     mpjpe_fit_root: float
+    filled: float
+    mpjpe_filled: float
     grasp_err: float
     release_err: float
     object_err_held_cm: float
@@ -179,7 +181,8 @@ def run_video_benchmark(
                    ms_per_frame=lm.seconds_per_frame * 1000)  # fmt: skip
         if side not in hands_kp:
             rows.append(VideoBenchRow(**row, mpjpe_lift=np.nan, mpjpe_fit=np.nan,
-                                      mpjpe_fit_root=np.nan, grasp_err=np.inf,
+                                      mpjpe_fit_root=np.nan, filled=np.nan,
+                                      mpjpe_filled=np.nan, grasp_err=np.inf,
                                       release_err=np.inf, object_err_held_cm=np.nan,
                                       accepted=False, reason="hand not found"))  # fmt: skip
             continue
@@ -193,6 +196,10 @@ def run_video_benchmark(
         mesh = ObjectMesh(np.asarray(seq.object_vertices, np.float64), seq.object_faces)
         rec = reconstruct(tracks, mesh, hand, config)
         fj = rec.fits[side].joints if side in rec.fits else np.full_like(gt, np.nan)
+        # observed frames and the frames the fit filled in (the hand not found) apart
+        filled = rec.fits[side].filled if side in rec.fits else ~found
+        err = np.linalg.norm(fj - gt, axis=-1)
+        err_root = np.linalg.norm((fj - fj[:, :1]) - (gt - gt[:, :1]), axis=-1)
         gh = seq.labels["hold_frames"][side]
         hold = next(((g, r) for s, g, r in rec.holds if s == side), None)
         obj_err = np.nan
@@ -203,9 +210,10 @@ def run_video_benchmark(
         rows.append(VideoBenchRow(
             **row,
             mpjpe_lift=float(np.linalg.norm(kp[found] - gt[found], axis=-1).mean()) * 1000,
-            mpjpe_fit=float(np.linalg.norm(fj - gt, axis=-1).mean()) * 1000,
-            mpjpe_fit_root=float(np.linalg.norm((fj - fj[:, :1]) - (gt - gt[:, :1]),
-                                                axis=-1).mean()) * 1000,
+            mpjpe_fit=float(err[~filled].mean()) * 1000,
+            mpjpe_fit_root=float(err_root[~filled].mean()) * 1000,
+            filled=float(filled.mean()),
+            mpjpe_filled=float(err[filled].mean()) * 1000 if filled.any() else np.nan,
             grasp_err=np.inf if hold is None else float(abs(hold[0] - gh[0])),
             release_err=np.inf if hold is None else float(
                 abs((seq.num_frames - 1 if hold[1] is None else hold[1]) - gh[1])),
@@ -230,15 +238,18 @@ def _load_landmarks(path: Path) -> Landmarks:
 
 
 def format_video_table(rows: list[VideoBenchRow]) -> str:
-    """A markdown table: one line per sequence, then the mean (grasp/release: within +-3)."""
+    """A markdown table: one line per sequence, then the mean (grasp/release: within +-3).
+    MPJPE fit and root-rel. are over the frames where the hand was found; "filled" is the
+    share of frames the fit filled in (hand not found) and their MPJPE."""
     head = ("| sequence | hand | frames | found | 2D err (px) | MPJPE lifted (mm) | MPJPE fit (mm) "
-            "| MPJPE fit root-rel. (mm) | grasp err (frames) | release err (frames) "
-            "| object err held (cm) | accepted | landmarker ms/frame |")  # fmt: skip
-    lines = [head, "|" + " --- |" * 13]
+            "| MPJPE fit root-rel. (mm) | filled: frames, MPJPE (mm) | grasp err (frames) "
+            "| release err (frames) | object err held (cm) | accepted | landmarker ms/frame |")  # fmt: skip
+    lines = [head, "|" + " --- |" * 14]
     for r in rows:
         lines.append(
             f"| {r.name} | {r.side} | {r.frames} | {r.found:.0%} | {r.error_2d_px:.1f} | "
-            f"{r.mpjpe_lift:.1f} | {r.mpjpe_fit:.1f} | {r.mpjpe_fit_root:.1f} | {r.grasp_err:g} | "
+            f"{r.mpjpe_lift:.1f} | {r.mpjpe_fit:.1f} | {r.mpjpe_fit_root:.1f} | "
+            f"{r.filled:.0%}, {r.mpjpe_filled:.1f} | {r.grasp_err:g} | "
             f"{r.release_err:g} | {r.object_err_held_cm:.2f} | "
             f"{'yes' if r.accepted else 'no: ' + r.reason} | {r.ms_per_frame:.0f} |"
         )
@@ -249,7 +260,7 @@ def format_video_table(rows: list[VideoBenchRow]) -> str:
         lines.append(
             f"| **mean of {len(rows)}** | | | {m('found'):.0%} | {m('error_2d_px'):.1f} | "
             f"{m('mpjpe_lift'):.1f} | {m('mpjpe_fit'):.1f} | {m('mpjpe_fit_root'):.1f} | "
-            f"{(g <= 3).mean():.0%} within +-3 | {(rel <= 3).mean():.0%} within +-3 | "
+            f"{m('filled'):.0%}, {m('mpjpe_filled'):.1f} | {(g <= 3).mean():.0%} within +-3 | {(rel <= 3).mean():.0%} within +-3 | "
             f"{m('object_err_held_cm'):.2f} | {sum(r.accepted for r in rows)}/{len(rows)} | "
             f"{m('ms_per_frame'):.0f} |"
         )
