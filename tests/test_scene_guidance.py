@@ -259,3 +259,28 @@ def test_scene_eval_model_specs():
     assert split_model_spec("runs/m@goal") == ("runs/m", "goal")
     with pytest.raises(ValueError, match="unknown scene guidance preset"):
         split_model_spec("default@fast")
+
+
+def test_the_viewer_payload_carries_the_scene_boxes_but_the_table():
+    from hoisynth.data.sequence import HandTrack, HOISequence
+    from hoisynth.viz.web.payload import build_payload, decode_payload
+
+    n = 3
+    verts = np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0.05]], np.float32)
+    hand = HandTrack(np.zeros((n, 3), np.float32), np.zeros((n, 45), np.float32),
+                     np.zeros((n, 3), np.float32), present=False)  # fmt: skip
+    scene = _scene()
+    seq = HOISequence(fps=20.0, object_name="o", object_vertices=verts,
+                      object_faces=np.array([[0, 1, 2]]), object_transl=np.zeros((n, 3), np.float32),
+                      object_orient=np.zeros((n, 3), np.float32), hands={"right": hand, "left": hand},
+                      metadata={"scene": scene.to_dict()})  # fmt: skip
+    (dec,) = decode_payload(build_payload(seq))
+    assert dec.scene_vertices.shape == (36 * 3, 3) and dec.scene_faces.shape == (12 * 3, 3)
+    boxes = Scene(scene.parts[1:])  # every vertex on a box's surface, none on the table's
+    np.testing.assert_allclose(boxes.sdf(dec.scene_vertices.astype(np.float64)), 0.0, atol=1e-6)
+    tri = dec.scene_vertices[dec.scene_faces]  # outward: the normal points away from its box
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    outside = tri.mean(axis=1) + 1e-3 * normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    assert (boxes.sdf(outside.astype(np.float64)) > 0).all()
+    (bare,) = decode_payload(build_payload(replace(seq, metadata={})))
+    assert bare.scene_vertices is None

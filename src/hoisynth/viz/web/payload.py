@@ -8,7 +8,10 @@ The page (``static/viewer.js``) draws meshes, so the payload carries geometry, n
 - the object mesh once (object frame) and its per-frame rotation (T, 3, 3) and translation (T, 3);
 - per hand vertex and frame a contact flag: the vertex is within ``contact_threshold`` (5 mm) of
   the object surface or inside it;
-- texts, labels, fps, a display label and a role (``ground_truth`` / ``generated`` / ``sequence``).
+- texts, labels, fps, a display label and a role (``ground_truth`` / ``generated`` / ``sequence``);
+- for a sequence made in a scene (``metadata["scene"]``, :mod:`hoisynth.scene`), the scene's parts
+  but the table (wall, shelves, boxes) as one static triangle mesh (``scene``: ``vertices``,
+  ``faces``, ``labels``; every face its own vertices, so each box is shaded flat).
 
 Size: hand vertices dominate (2 hands x 3202 vertices x 3 x T). They are quantised to uint16 on a
 per-hand bounding box with a step of at least :data:`MIN_STEP_M` (error <= step / 2, 25 um for
@@ -260,6 +263,33 @@ def _world_to_object(points: np.ndarray, rot: np.ndarray, transl: np.ndarray) ->
     return np.einsum("tji,tvj->tvi", rot, points.astype(np.float64) - transl[:, None, :])
 
 
+#: The 6 outward quads of a box whose corner (i, j, k) in {0, 1}^3 (- / + half size along
+#: x, y, z) is number 4 i + 2 j + k.
+_BOX_QUADS = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3))
+
+
+def scene_box_mesh(scene: Any) -> tuple[np.ndarray, np.ndarray, list[str]] | None:
+    """(vertices (36 P, 3), faces (12 P, 3), labels) of a scene dict's parts (``Scene.to_dict``:
+    ``center``, ``half_size``, ``yaw`` about z) other than the table, every triangle with its own
+    three vertices; None when there is no such part."""
+    if not isinstance(scene, dict):
+        return None
+    parts = [p for p in scene.get("parts", []) if str(p.get("label")) != "table"]
+    if not parts:
+        return None
+    signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+    verts = []
+    for part in parts:
+        c, sn = math.cos(float(part.get("yaw", 0.0))), math.sin(float(part.get("yaw", 0.0)))
+        rot = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+        corners = (signs * np.asarray(part["half_size"], float)) @ rot.T + part["center"]
+        for a, b, cc, d in _BOX_QUADS:
+            verts.extend(corners[[a, b, cc, a, cc, d]])
+    v = np.asarray(verts, np.float32)
+    faces = np.arange(len(v), dtype=np.int64).reshape(-1, 3)
+    return v, faces, [str(p.get("label")) for p in parts]
+
+
 def _encode_sequence(
     seq: HOISequence,
     hand_model: HandModel,
@@ -318,7 +348,16 @@ def _encode_sequence(
             "translation": _blob(transl, "<f4"),
         },
         "hands": hands,
+        **_encode_scene(seq),
     }
+
+
+def _encode_scene(seq: HOISequence) -> dict[str, Any]:
+    mesh = scene_box_mesh((seq.metadata or {}).get("scene"))
+    if mesh is None:
+        return {}
+    v, f, labels = mesh
+    return {"scene": {"vertices": _blob(v, "<f4"), "faces": _blob(f, "<u4"), "labels": labels}}
 
 
 def build_payload(
@@ -420,6 +459,7 @@ class DecodedSequence:
         contacts: side -> (T, V) bool.
         object_vertices: (V, 3) float32, object frame; object_faces (F, 3) int64.
         object_rotation: (T, 3, 3) float32; object_translation (T, 3) float32.
+        scene_vertices, scene_faces: the scene's parts but the table (world frame), or None.
     """
 
     label: str
@@ -435,6 +475,8 @@ class DecodedSequence:
     hand_vertices: dict[str, np.ndarray] = field(default_factory=dict)
     hand_faces: dict[str, np.ndarray] = field(default_factory=dict)
     contacts: dict[str, np.ndarray] = field(default_factory=dict)
+    scene_vertices: np.ndarray | None = None
+    scene_faces: np.ndarray | None = None
 
 
 def decode_payload(payload: dict[str, Any] | str) -> list[DecodedSequence]:
@@ -472,5 +514,8 @@ def decode_payload(payload: dict[str, Any] | str) -> list[DecodedSequence]:
             t, nv = hand["contacts"]["shape"]
             bits = _unblob(hand["contacts"]["data"])
             dec.contacts[side] = np.unpackbits(bits, axis=1, bitorder="little")[:, :nv].astype(bool)
+        if "scene" in s:
+            dec.scene_vertices = _unblob(s["scene"]["vertices"])
+            dec.scene_faces = _unblob(s["scene"]["faces"]).astype(np.int64)
         out.append(dec)
     return out

@@ -18,6 +18,7 @@
   const COLORS = {
     skin: [[0.95, 0.77, 0.65], [0.62, 0.78, 0.93], [0.66, 0.86, 0.66], [0.90, 0.74, 0.92]],
     object: [[0.40, 0.58, 0.84], [0.93, 0.64, 0.36], [0.55, 0.55, 0.78], [0.45, 0.72, 0.68]],
+    scene: [0.80, 0.77, 0.72],
     contact: [0.90, 0.12, 0.10],
     floor: [0.925, 0.915, 0.895],
     grid: [0.60, 0.60, 0.62],
@@ -109,8 +110,13 @@
         pos: await unblob(obj.vertices), faces: await unblob(obj.faces),
         rot: await unblob(obj.rotation), tr: await unblob(obj.translation),
       },
-      hands: [], frame: -1,
+      hands: [], frame: -1, scene: null,
     };
+    if (s.scene) { // a scene's parts but the table (wall, shelves, boxes): one static mesh
+      const pos = await unblob(s.scene.vertices), faces = await unblob(s.scene.faces);
+      seq.scene = { pos, faces, normals: vertexNormals(pos, 0, pos.length / 3, faces,
+        new Float32Array(pos.length)) };
+    }
     seq.object.normals = vertexNormals(seq.object.pos, 0, seq.object.pos.length / 3,
       seq.object.faces, new Float32Array(seq.object.pos.length));
     for (const h of s.hands) {
@@ -267,6 +273,11 @@
       const nv = o.pos.length / 3;
       o.gl = { pos: this.buffer(o.pos), nrm: this.buffer(o.normals), contact: null,
         idx: this.indexBuffer(o.faces, nv) };
+      if (seq.scene) {
+        const sc = seq.scene;
+        sc.gl = { pos: this.buffer(sc.pos), nrm: this.buffer(sc.normals), contact: null,
+          idx: this.indexBuffer(sc.faces, sc.pos.length / 3) };
+      }
       for (const h of seq.hands) {
         h.gl = {
           pos: this.buffer(h.verts.subarray(0, h.V * 3), gl.ARRAY_BUFFER, gl.DYNAMIC_DRAW),
@@ -393,6 +404,12 @@
     drawSequence(seq, tint, showContacts) {
       const gl = this.gl, u = this.mesh.u, t = seq.frame;
       const o = seq.object;
+      if (seq.scene) {
+        gl.uniformMatrix3fv(u.uRot, false, this.identity);
+        gl.uniform3f(u.uTrans, 0, 0, 0);
+        gl.uniform3fv(u.uColor, COLORS.scene);
+        this.drawMesh(seq.scene.gl, false);
+      }
       gl.uniformMatrix3fv(u.uRot, false, transpose3(o.rot, t * 9));
       gl.uniform3f(u.uTrans, o.tr[t * 3], o.tr[t * 3 + 1], o.tr[t * 3 + 2]);
       gl.uniform3fv(u.uColor, COLORS.object[tint % COLORS.object.length]);
