@@ -284,3 +284,22 @@ def test_the_viewer_payload_carries_the_scene_boxes_but_the_table():
     assert (boxes.sdf(outside.astype(np.float64)) > 0).all()
     (bare,) = decode_payload(build_payload(replace(seq, metadata={})))
     assert bare.scene_vertices is None
+
+
+def test_the_renderer_draws_the_scene_parts_with_the_table():
+    from hoisynth.data.sequence import HandTrack, HOISequence
+    from hoisynth.viz.scene import SCENE_RGB, build_scene, frame_meshes
+
+    n = 2
+    verts = np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0.05]], np.float32)
+    hand = HandTrack(np.zeros((n, 3), np.float32), np.zeros((n, 45), np.float32),
+                     np.zeros((n, 3), np.float32), present=False)  # fmt: skip
+    seq = HOISequence(fps=20.0, object_name="o", object_vertices=verts,
+                      object_faces=np.array([[0, 1, 2]]), object_transl=np.zeros((n, 3), np.float32),
+                      object_orient=np.zeros((n, 3), np.float32), hands={"right": hand, "left": hand},
+                      metadata={"scene": _scene().to_dict()})  # fmt: skip
+    frames = build_scene(seq)
+    colours = [m[2] for m in frame_meshes(frames, 0)]
+    assert SCENE_RGB in colours
+    assert SCENE_RGB not in [m[2] for m in frame_meshes(frames, 0, table=False)]
+    assert build_scene(replace(seq, metadata={})).scene_parts is None

@@ -9,8 +9,9 @@ person's side of the table looking toward +y, ``"side"`` looks from +x and ``"to
 measures the union bounding box of everything over all frames, which the video code uses to
 keep the camera fixed. Hand vertices within ``contact_threshold`` of the object surface
 (penetrating ones included) are found per drawn frame. :func:`frame_meshes` then gives the
-render list of one frame: a checkered table quad, optional drop shadows, the object and the
-hands, with the contact faces in their own colour.
+render list of one frame: a checkered table quad (and, for a sequence made in a scene, the
+scene's parts: wall, shelves, boxes), optional drop shadows, the object and the hands, with the
+contact faces in their own colour.
 
 The renderer colours whole meshes, not vertices, so contact highlighting splits each hand
 mesh into its contact faces (any vertex in contact) and the rest, drawn as two meshes in the
@@ -21,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -44,6 +45,8 @@ CONTACT_RGB = (0.90, 0.22, 0.20)
 TABLE_RGB = (0.99, 0.99, 0.99)
 TABLE_ALT_RGB = (0.91, 0.91, 0.92)
 SHADOW_RGB = (0.62, 0.62, 0.64)
+#: A scene's parts (wall, shelves, boxes; ``metadata["scene"]``).
+SCENE_RGB = (0.80, 0.77, 0.72)
 
 #: Table top drawn slightly below z = 0 so object bases resting on it do not z-fight with it.
 TABLE_Z = -0.0008
@@ -93,6 +96,8 @@ class SceneFrames:
     grasp_frame: int | None = None
     text: str = ""
     _table: list[MeshSpec] = field(default_factory=list, repr=False)
+    #: the scene's parts but the table (world frame), from ``metadata["scene"]``; None: none
+    scene_parts: tuple[np.ndarray, np.ndarray] | None = None
     _contacts: dict[tuple[str, int], np.ndarray] = field(default_factory=dict, repr=False)
     _mesh: ObjectMesh | None = field(default=None, repr=False)
 
@@ -216,6 +221,7 @@ def build_scene(
     bounds[0, 2] = min(bounds[0, 2], 0.0)  # always show where the table is
     grasp = seq.labels.get("grasp_frame") if isinstance(seq.labels, dict) else None
     simple = seq.texts.get("simple") if isinstance(seq.texts, dict) else None
+    parts = scene_box_mesh((seq.metadata or {}).get("scene"))
     return SceneFrames(
         object_vertices=obj_world,
         object_faces=obj_f,
@@ -230,7 +236,36 @@ def build_scene(
         contact_threshold=float(contact_threshold),
         grasp_frame=int(grasp) if isinstance(grasp, int) else None,
         text=simple[0] if simple else "",
+        scene_parts=None if parts is None else (parts[0].astype(np.float64), parts[1]),
     )
+
+
+#: The 6 outward quads of a box whose corner (i, j, k) in {0, 1}^3 (- / + half size along
+#: x, y, z) is number 4 i + 2 j + k.
+_BOX_QUADS = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3))
+
+
+def scene_box_mesh(scene: Any) -> tuple[np.ndarray, np.ndarray, list[str]] | None:
+    """(vertices (36 P, 3), faces (12 P, 3), labels) of a scene dict's parts (``Scene.to_dict``:
+    ``center``, ``half_size``, ``yaw`` about z) other than the table, every triangle with its own
+    three vertices; None when there is no such part."""
+    if not isinstance(scene, dict):
+        return None
+    parts = [p for p in scene.get("parts", []) if str(p.get("label")) != "table"]
+    if not parts:
+        return None
+    signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+    verts = []
+    for part in parts:
+        yaw = float(part.get("yaw", 0.0))
+        c, sn = np.cos(yaw), np.sin(yaw)
+        rot = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+        corners = (signs * np.asarray(part["half_size"], float)) @ rot.T + part["center"]
+        for a, b, cc, d in _BOX_QUADS:
+            verts.extend(corners[[a, b, cc, a, cc, d]])
+    v = np.asarray(verts, np.float32)
+    faces = np.arange(len(v), dtype=np.int64).reshape(-1, 3)
+    return v, faces, [str(p.get("label")) for p in parts]
 
 
 def table_meshes(bounds: np.ndarray, margin: float | None = None) -> list[MeshSpec]:
@@ -307,6 +342,9 @@ def frame_meshes(
     meshes: list[MeshSpec] = []
     if table:
         meshes.extend(scene.table())
+        if scene.scene_parts is not None:  # drawn with the table: what stands on it
+            v, f = scene.scene_parts
+            meshes.append((to_render_coords(v), f, faded(SCENE_RGB, tint)))
     obj = scene.object_vertices[t]
     if shadows:
         meshes.append((to_render_coords(_shadow(obj)), scene.object_faces, SHADOW_RGB))

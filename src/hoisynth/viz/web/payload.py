@@ -45,6 +45,7 @@ from hoisynth.data.sequence import SIDES, HOISequence
 from hoisynth.errors import MeshError, ViewerError
 from hoisynth.geometry.contact import CONTACT_DISTANCE_M
 from hoisynth.hands.base import HandModel
+from hoisynth.viz.scene import scene_box_mesh
 
 __all__ = [
     "CONTACT_THRESHOLD_M",
@@ -261,33 +262,6 @@ def contact_flags(
 def _world_to_object(points: np.ndarray, rot: np.ndarray, transl: np.ndarray) -> np.ndarray:
     """(T, V, 3) world points -> object frame, ``R^T (p - t)`` per frame."""
     return np.einsum("tji,tvj->tvi", rot, points.astype(np.float64) - transl[:, None, :])
-
-
-#: The 6 outward quads of a box whose corner (i, j, k) in {0, 1}^3 (- / + half size along
-#: x, y, z) is number 4 i + 2 j + k.
-_BOX_QUADS = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3))
-
-
-def scene_box_mesh(scene: Any) -> tuple[np.ndarray, np.ndarray, list[str]] | None:
-    """(vertices (36 P, 3), faces (12 P, 3), labels) of a scene dict's parts (``Scene.to_dict``:
-    ``center``, ``half_size``, ``yaw`` about z) other than the table, every triangle with its own
-    three vertices; None when there is no such part."""
-    if not isinstance(scene, dict):
-        return None
-    parts = [p for p in scene.get("parts", []) if str(p.get("label")) != "table"]
-    if not parts:
-        return None
-    signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
-    verts = []
-    for part in parts:
-        c, sn = math.cos(float(part.get("yaw", 0.0))), math.sin(float(part.get("yaw", 0.0)))
-        rot = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
-        corners = (signs * np.asarray(part["half_size"], float)) @ rot.T + part["center"]
-        for a, b, cc, d in _BOX_QUADS:
-            verts.extend(corners[[a, b, cc, a, cc, d]])
-    v = np.asarray(verts, np.float32)
-    faces = np.arange(len(v), dtype=np.int64).reshape(-1, 3)
-    return v, faces, [str(p.get("label")) for p in parts]
 
 
 def _encode_sequence(
