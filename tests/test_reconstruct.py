@@ -478,3 +478,21 @@ def test_hand_out_of_view_for_30_percent_in_one_gap_is_filled(hand: HandModel) -
     short = ReconstructConfig(fit=cfg.fit, sdf_resolution=32, filters=FilterConfig(max_gap_s=0.5))
     rej = reconstruct(tracks, mesh, hand, short, fits=rec.fits)
     assert not rej.accepted and "unobserved for 0.9 s in one gap" in rej.reason
+
+
+def test_pass_giver_released_when_its_tips_leave_the_receivers_object() -> None:
+    """A giver lifts the object to the meeting point, holds still while the receiver grasps
+    (54), lets go at 60 and pulls back 8 cm in 4 frames; its fingertips' distance to the object
+    the receiver carries rises from 60 (with 2 mm noise). The last stop of the wrist lands 4-5
+    frames early (the smoothed speed rises before the pull-back); the pass rule does not."""
+    T, fps, release = 90, 20.0, 60
+    u = lambda x: np.clip(x, 0, 1) ** 3 * (10 - 15 * np.clip(x, 0, 1) + 6 * np.clip(x, 0, 1) ** 2)  # noqa: E731
+    f = np.arange(T)
+    pos = np.stack([0.3 * (1 - u(f / 20)), -0.08 * u((f - release) / 4),
+                    0.2 * u((f - 25) / 15)], 1)  # fmt: skip
+    tips = np.full((T, 5), 0.006) + np.random.default_rng(0).normal(0, 0.002, (T, 5))
+    tips[release:] += (0.08 * u((f[release:] - release) / 4))[:, None]
+    r = detect_release(pos, tips, grasp=20, fps=fps, handover_from=54)
+    assert r is not None and abs(r - release) <= 2, r
+    stop = detect_release(pos, tips, grasp=20, fps=fps)  # the giver's own stop rule
+    assert stop is not None and stop < release - 2, stop

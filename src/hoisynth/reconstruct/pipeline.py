@@ -255,19 +255,41 @@ def reconstruct(
     low = _lowest_points(mesh)
     rest_bottom = float((low @ rot0.T + pos0)[:, 2].min())
 
-    def release(s: str, g: int, other_from: int | None = None) -> int | None:
-        """Release of hand s grasping at g; ``other_from``: another hand holds it from then."""
+    def on_table(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """(T,) bool: the object at these poses rests on (or, mis-tracked, in) the table."""
+        bottom = (np.einsum("tij,vj->tvi", rot, low) + pos[:, None])[..., 2].min(1)
+        return bottom - rest_bottom <= config.support_tolerance
+
+    def let_go_in_air(s: str, g: int, r: int) -> bool:
+        """Whether hand s, holding from g, lets go at r of an object the table does not hold."""
+        if given:
+            return not bool(on_table(obj_r[r : r + 1], obj_p[r : r + 1])[0])
+        rot, pos = held(s, g, obj_r[g], obj_p[g])
+        return not bool(on_table(rot[r : r + 1], pos[r : r + 1])[0])
+
+    def held(s: str, g: int, r0: np.ndarray, p0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The object's poses if hand s held it fixed from frame g (pose r0, p0 there)."""
+        palm = fits[s].joints if config.carry == "keypoints" else None
+        return _held_trajectory(r0, p0, wr[s], wp[s], g, palm)
+
+    def release(s: str, g: int, other_from: int | None = None,
+                receiver: str | None = None) -> int | None:  # fmt: skip
+        """Release of hand s grasping at g; ``other_from``: another hand (``receiver``) holds
+        it from then (a handover: the object then moves with the receiver)."""
         if given:
             held_r, held_p = obj_r, obj_p
         else:
-            palm = fits[s].joints if config.carry == "keypoints" else None
-            held_r, held_p = _held_trajectory(obj_r[g], obj_p[g], wr[s], wp[s], g, palm)
-        bottom = (np.einsum("tij,vj->tvi", held_r, low) + held_p[:, None])[..., 2].min(1)
-        supported = bottom - rest_bottom <= config.support_tolerance  # on (or, mis-tracked, in) it
+            held_r, held_p = held(s, g, obj_r[g], obj_p[g])
+            if other_from is not None and receiver is not None:
+                rr, rp = held(receiver, other_from, held_r[other_from], held_p[other_from])
+                held_r, held_p = held_r.copy(), held_p.copy()
+                held_r[other_from:], held_p[other_from:] = rr[other_from:], rp[other_from:]
+        supported = on_table(held_r, held_p)
         if other_from is not None:
             supported[other_from:] = True
         tips = _tip_distances(sdf, fits[s].joints, held_r, held_p)
-        return detect_release(wp[s], tips, g, fps, tc, supported=supported)
+        return detect_release(wp[s], tips, g, fps, tc, supported=supported,
+                              handover_from=other_from)  # fmt: skip
 
     holds: list[Hold] = [(s, g0, release(s, g0)) for s in first]
     joints = {s: f.joints for s, f in fits.items()}
@@ -280,8 +302,11 @@ def reconstruct(
                          tc, start=g0 + 1)  # fmt: skip
         if g is None:
             continue
-        # a handover: a giver that never visibly opened lets go once the receiver holds it
-        holds = [(h, a, release(h, a, other_from=g) if b is None else b) for h, a, b in holds]
+        # a handover: a giver still holding when the receiver grasps (or found letting go of
+        # it in the air) lets go once its fingertips leave the object the receiver carries
+        holds = [(h, a, release(h, a, other_from=g, receiver=s)
+                  if b is None or b >= g or let_go_in_air(h, a, b) else b)
+                 for h, a, b in holds]  # fmt: skip
         holds.append((s, g, release(s, g)))
         if not given:
             obj_r, obj_p = carry_object(rot0, pos0, T, holds, wr, wp, joints, config.carry)

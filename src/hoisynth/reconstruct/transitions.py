@@ -88,6 +88,9 @@ class TransitionConfig:
             fast has its smoothed speed minimum 1-2 frames before it lets go (``"contact"``).
         release_refine: frames each side of the release over which the slowing and the
             leaving are measured for ``release_debias``.
+        pass_margin: a giver in a handover lets go at the last frame before the opening where
+            its contact score with the object carried by the receiver is within this of its
+            level while both hold (``"contact"``, :func:`detect_release`'s ``handover_from``).
     """
 
     method: str = "contact"
@@ -109,6 +112,7 @@ class TransitionConfig:
     persist: int = 5
     release_debias: bool = True
     release_refine: int = 4
+    pass_margin: float = 0.005
 
 
 def wrist_speed(positions: np.ndarray, fps: float, sigma: float = 2.0) -> np.ndarray:
@@ -280,18 +284,27 @@ def detect_release(
     config: TransitionConfig = TransitionConfig(),
     tips_in_hand: np.ndarray | None = None,
     supported: np.ndarray | None = None,
+    handover_from: int | None = None,
 ) -> int | None:
     """The release frame after ``grasp``, or None when the hand holds on to the end.
 
     Args:
         tip_distance_held: (T, 5) tip distances to the object as the hand would carry it
-            (fixed in the hand from the grasp frame).
+            (fixed in the hand from the grasp frame); for a giver in a handover
+            (``handover_from``), as the receiver carries it from then on.
         tips_in_hand: (T, 5, 3) fingertips in the wrist frame, optional: the hand also counts
             as open when they move ``shape_rise`` from where they were at the grasp.
         supported: (T,) bool, optional: frames where the object, carried by this hand, would
             rest on the table; used when no opening is seen (``leave_distance``): the release
             is then the last stop (a speed minimum within +-0.15 s, at most 0.3 of the speed
             the hand reaches within the next second) on the table that the wrist leaves.
+        handover_from: the frame from which another hand (the receiver) holds the object:
+            this hand is the giver, and once its fingertips leave the object the receiver
+            carries, the release is the last frame before that where its contact score was
+            still within ``pass_margin`` of its level over the ``persist`` frames up to
+            ``handover_from`` (the giver lets go while both hold it still, then pulls back
+            fast; the smoothed wrist speed starts rising 2-5 frames before the giver leaves,
+            so the stop rule lands early).
     """
     half = max(1, int(round(config.window_s * fps / 2)))
     first = grasp + max(1, int(round(config.min_hold_s * fps)))
@@ -319,6 +332,14 @@ def detect_release(
                     t += 1
                 return _debiased(t, int(u), speed, config)
         return None
+    if handover_from is not None and config.method == "contact":
+        score = contact_score(np.asarray(tip_distance_held, np.float64), config.contact_tips)
+        g = int(np.clip(handover_from, grasp, t_open))
+        level = float(np.median(score[max(grasp, g - config.persist) : g + 1]))
+        t = int(t_open)
+        while t > g and score[t] > level + config.pass_margin:
+            t -= 1
+        return t
     if config.method == "paper":
         lo = max(first, t_open - 2 * half)
         minima = [int(t) for t in speed_minima(speed, half) if lo <= t <= t_open]
