@@ -49,7 +49,7 @@ def _sequences(data: Path, split: str, num: int) -> list[Path]:
 
 def run_bench(
     data: Path, robots: list[str], num: int = 5, split: str = "test", trials: int = 10,
-    controls: bool = True, grasp: str = "replay",
+    controls: bool = True, grasp: str = "synth",
 ) -> list[BenchRow]:  # fmt: skip
     """Simulate the first ``num`` sequences of ``split`` per robot (and the negative controls);
     ``grasp`` is :attr:`~hoisynth.sim.simulate.SimConfig.grasp`."""

@@ -80,7 +80,7 @@ def simulate_cmd(
     render: Annotated[
         Path | None, typer.Option(help="Also render trial 0 to this .gif (MuJoCo, offscreen).")
     ] = None,
-    grasp: GraspOption = "replay",
+    grasp: GraspOption = "synth",
 ) -> None:
     """Retarget and simulate in MuJoCo: SR (both wordings, strict), HT, drop time, knocked."""
     import os
@@ -137,7 +137,7 @@ def bench_sim_cmd(
     split: Annotated[str, typer.Option(help="Split of --data.")] = "test",
     trials: Annotated[int, typer.Option(help="Trials per sequence.")] = 10,
     controls: Annotated[bool, typer.Option(help="Also run the negative controls.")] = True,
-    grasp: GraspOption = "replay",
+    grasp: GraspOption = "synth",
 ) -> None:
     """Seconds per sequence (10 trials) and SR/HT on ground truth and negative controls."""
     from hoisynth.sim.bench import format_bench, run_bench

@@ -35,7 +35,7 @@ class SimConfig:
 
     trials: int = 10
     seed: int = 0
-    grasp: str = "replay"
+    grasp: str = "synth"
     grasp_config: GraspConfig = field(default_factory=GraspConfig)
     retarget: RetargetConfig = field(default_factory=RetargetConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
