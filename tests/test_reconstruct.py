@@ -61,8 +61,9 @@ def test_fit_recovers_known_pose_from_clean_keypoints(hand) -> None:
     tr = rng.normal(0, 0.2, (T, 3))
     kp = _pose(hand, go, hp, tr)
     # 60 steps: 1.0 mm (200: 0.2 mm); the bound stays 2 mm
+    free = dict(residual=True, w_mahalanobis=0.0)  # the library poses leave the PCA span
     fit = fit_hand(hand, "right", HandKeypoints(kp, np.ones(kp.shape[:2])),
-                   FitConfig(steps=60, w_acceleration=0.0, w_velocity=0.0))  # fmt: skip
+                   FitConfig(steps=60, w_acceleration=0.0, w_velocity=0.0, **free))  # fmt: skip
     mpjpe = np.linalg.norm(fit.joints - kp, axis=-1).mean()
     assert mpjpe < 0.002, mpjpe
     # same inputs, same fit
@@ -462,7 +463,8 @@ def test_hand_out_of_view_for_30_percent_in_one_gap_is_filled(hand: HandModel) -
 
     tracks, mesh = _carry_tracks(hand, (24, 41))  # 18 of 60 frames, while carrying
     truth = _carry_tracks(hand, (0, -1))[0].hands["right"].keypoints
-    cfg = ReconstructConfig(fit=FitConfig(steps=40), sdf_resolution=32)
+    free = FitConfig(steps=40, residual=True, w_mahalanobis=0.0)  # pinch leaves the PCA span
+    cfg = ReconstructConfig(fit=free, sdf_resolution=32)
     rec = reconstruct(tracks, mesh, hand, cfg)
     assert rec.accepted, rec.reason
     assert rec.sequence.metadata["filled_frames"] == {"right": [[24, 41]]}
@@ -496,3 +498,28 @@ def test_pass_giver_released_when_its_tips_leave_the_receivers_object() -> None:
     assert r is not None and abs(r - release) <= 2, r
     stop = detect_release(pos, tips, grasp=20, fps=fps)  # the giver's own stop rule
     assert stop is not None and stop < release - 2, stop
+
+
+def test_fit_in_the_models_pca_space_with_a_prior_toward_its_distribution(hand) -> None:
+    from hoisynth.reconstruct.fit import pca_variance
+
+    rng = np.random.default_rng(0)
+    T = 4
+    hp = np.stack([openhand_pose(n) for n in ("fist", "flat", "pinch", "relaxed")]) * 0.6
+    kp = _pose(hand, np.zeros((T, 3)), hp, np.zeros((T, 3))) + rng.normal(0, 0.01, (T, 21, 3))
+    track = HandKeypoints(kp, np.ones(kp.shape[:2]))
+    comps = np.asarray(hand.model_data("right").pca_components[:24], np.float64)
+    var = pca_variance(hand, "right")
+    assert var.shape == (24,) and (np.diff(var) <= 1e-9).all()  # ordered by variance
+    out = {}
+    for name, cfg in (("free", FitConfig(steps=15, residual=True, w_mahalanobis=0.0)),
+                      ("pca", FitConfig(steps=15, residual=False, w_mahalanobis=0.0)),
+                      ("prior", FitConfig(steps=15))):  # the default: PCA space + the prior  # fmt: skip
+        pose = fit_hand(hand, "right", track, cfg).hand_pose
+        coef = pose @ np.linalg.pinv(comps)
+        out[name] = (
+            np.linalg.norm(pose - coef @ comps, axis=1).max(),
+            (coef**2 / var).sum(1).mean(),
+        )
+    assert out["free"][0] > 1e-3 and out["pca"][0] < 1e-6, out  # the residual leaves the span
+    assert out["prior"][1] < 0.8 * out["pca"][1], out  # pulled toward the model's distribution

@@ -185,9 +185,23 @@ def run_reconstruct_benchmark(
 _FIT_FIELDS = ("global_orient", "hand_pose", "transl", "joints", "error", "valid")
 
 
+#: FitConfig fields added after fits were first cached, with the values that fit as before
+#: they existed: left out of the key at those values, so such cached fits stay valid.
+_LATER_FIT_FIELDS = {"residual": True, "w_mahalanobis": 0.0}
+
+
+def _config_key(config: FitConfig) -> str:
+    """``repr(config)`` without the later fields at their earlier behaviour's values."""
+    from dataclasses import fields
+
+    items = [f"{f.name}={getattr(config, f.name)!r}" for f in fields(config)
+             if getattr(config, f.name) != _LATER_FIT_FIELDS.get(f.name, object())]  # fmt: skip
+    return f"{type(config).__name__}({', '.join(items)})"
+
+
 def _fit_key(tracks: TrackSequence, config: FitConfig) -> str:
     """What a cached fit was made from: the fit settings and the tracks' keypoints."""
-    h = hashlib.sha256(repr(config).encode())
+    h = hashlib.sha256(_config_key(config).encode())
     for side in sorted(tracks.hands):
         h.update(side.encode())
         h.update(np.ascontiguousarray(tracks.hands[side].keypoints, np.float64).tobytes())

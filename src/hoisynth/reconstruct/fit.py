@@ -50,6 +50,13 @@ class FitConfig:
         w_pca, w_residual, w_limits: pose prior weights.
         fit_scale: fit one hand scale per sequence (tracked hands differ in size).
         min_confidence: keypoints below it count as missing.
+        residual: fit a small 45-D pose residual besides the PCA coefficients (False, the
+            default: the fingers stay in the hand model's PCA space of ``num_pca_comps``
+            components; the residual reached the keypoints with poses 6 sd off the data's in
+            the low-variance components).
+        w_mahalanobis: weight of a prior toward the hand model's pose distribution: the PCA
+            coefficients squared over their variances in the model (OpenHand ships them; other
+            models: unit variances), summed, per frame. 0: off.
     """
 
     steps: int = 150
@@ -63,6 +70,8 @@ class FitConfig:
     w_limits: float = 1.0
     fit_scale: bool = False
     min_confidence: float = 0.3
+    residual: bool = False
+    w_mahalanobis: float = 0.01
 
 
 @dataclass
@@ -155,6 +164,19 @@ def _interp(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t, idx, values[idx, d]) for d in range(values.shape[1])], 1)
 
 
+def pca_variance(hand: HandModel, side: str) -> np.ndarray:
+    """(num_pca_comps,) variances of the hand model's PCA pose coefficients: OpenHand's from its
+    asset (``pca_variance``), else ones."""
+    k = hand.num_pca_comps
+    if hand.name == "openhand":
+        from hoisynth.hands.openhand import DEFAULT_ASSET
+
+        with np.load(DEFAULT_ASSET) as d:
+            if "pca_variance" in d:
+                return np.asarray(d["pca_variance"][:k], np.float64)
+    return np.ones(k)
+
+
 def gap_runs(missing: np.ndarray) -> list[tuple[int, int]]:
     """The runs ``(first, last)`` (inclusive) of True in a (T,) bool array, in time order."""
     m = np.concatenate([[False], np.asarray(missing, bool), [False]])
@@ -219,8 +241,9 @@ def fit_hand(
     weight = torch.as_tensor(conf, dtype=dtype)
     wsum = weight.sum().clamp_min(1e-9)
     limits = hand.has_joint_limits(side)
+    inv_var = torch.as_tensor(1.0 / pca_variance(hand, side), dtype=dtype)
     groups = [
-        {"params": [d_rot, coef, resid], "lr": config.lr},
+        {"params": [d_rot, coef, resid] if config.residual else [d_rot, coef], "lr": config.lr},
         {"params": [transl], "lr": config.lr / 10},
     ]
     if config.fit_scale:
@@ -247,6 +270,8 @@ def fit_hand(
             vel = (joints[1:] - joints[:-1]) / config.robust_scale
             loss = loss + config.w_velocity * (vel * vel).sum(-1).mean()
         loss = loss + config.w_pca * (coef * coef).sum(-1).mean()
+        if config.w_mahalanobis:
+            loss = loss + config.w_mahalanobis * (coef * coef * inv_var).sum(-1).mean()
         loss = loss + config.w_residual * (resid * resid).sum(-1).mean()
         if limits and config.w_limits:
             over = full - hand.clamp_to_limits(full, side)
