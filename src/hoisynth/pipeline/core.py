@@ -582,12 +582,17 @@ class HOIPipeline:
                 seq = refine_contacts(
                     seq, mesh, self.hand_model, n_g - 1, sdf=sdf, holders=holders, support=support
                 )
-            if cfg.contact_track:
+            fixed = bool(getattr(cfg.scene_guidance, "fixes_object_track", False))
+            if cfg.contact_track and not fixed:
                 from hoisynth.refine_track import consistent_track
 
                 seq = consistent_track(
                     seq, mesh, self.hand_model, n_g - 1, text, sdf, support=support
                 )
+            elif cfg.contact_track:  # a guide set the object's track: only the hands' part
+                from hoisynth.refine_track import lift_above_table
+
+                seq = lift_above_table(seq, self.hand_model)
             finish = getattr(cfg.scene_guidance, "finish", None)
             if finish is not None:  # e.g. hands pushed out of the scene's parts
                 seq = finish(seq, self.hand_model)

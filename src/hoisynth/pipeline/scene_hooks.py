@@ -13,7 +13,10 @@ columns: the scene layer sits above the pipeline. The pipeline asks it for two t
   None for the table;
 
 and records ``describe()`` in every sample's ``metadata["scene_guidance"]``. A guide may also
-have ``finish(seq, hand_model) -> seq``, run after the post-processing (with ``postprocess``).
+have ``finish(seq, hand_model) -> seq``, run after the post-processing (with ``postprocess``),
+and ``fixes_object_track = True`` when it sets the object's track itself (a planned path): the
+contact-consistent track (:func:`hoisynth.refine_track.consistent_track`) is then not rebuilt
+from the contacts, only the hands are lifted above the table.
 """
 
 from __future__ import annotations

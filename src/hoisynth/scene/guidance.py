@@ -346,19 +346,21 @@ def _goal_path_term(guide: SceneGuidance, ctx: GuideContext) -> StepCallback | N
     target = choose_goal_point(guide.goal, verts, guide.scene, rng, margin=0.005)
     if target is None:  # the region is too small for the object: its centre
         target = guide.goal.center.copy()
+    fallback = None
     if cfg.path == "straight":
         way = _straight_path(start, target)
         height = float(way[1][2])
     elif cfg.path == "planned":
-        plan = plan_carry(start, target, verts, guide.scene, rng, margin=cfg.carry_margin)
-        if plan is None:  # no carry height clears the scene by the margin: try 2 cm
-            plan = plan_carry(start, target, verts, guide.scene, rng, margin=0.02)
-        if plan is None:
-            raise SceneError(
-                f"no carry path from the object to {guide.goal.phrase!r} clears the scene; "
-                "move the object or the obstacles, or use scene guidance preset 'goal'"
-            )
-        way, height = plan.waypoints, plan.height
+        plan = None
+        for margin in (cfg.carry_margin, 0.02, 0.005):  # the widest clearance that is possible
+            plan = plan_carry(start, target, verts, guide.scene, rng, margin=margin)
+            if plan is not None:
+                break
+        if plan is None:  # nothing clears: the straight path, said in the metadata
+            way = _straight_path(start, target, lift=0.1)
+            height, fallback = float(way[1][2]), "straight (no clear carry path)"
+        else:
+            way, height = plan.waypoints, plan.height
     else:
         raise SceneError(f"unknown scene guidance path {cfg.path!r}; use planned or straight")
     a = ctx.grasp_frames - 1
@@ -378,7 +380,7 @@ def _goal_path_term(guide: SceneGuidance, ctx: GuideContext) -> StepCallback | N
     mask = mask.expand(ctx.num_samples, -1, -1)
     guide.planned = {
         "goal": guide.goal.name,
-        "path": cfg.path,
+        "path": fallback or cfg.path,
         "target": [round(float(v), 4) for v in target],
         "carry_height": round(float(height), 4),
         "frames": [int(a), int(ctx.frames)],
@@ -499,6 +501,13 @@ class SceneGuidance:
         if unknown:
             raise SceneError(f"unknown scene guidance terms {unknown}; use some of {list(TERMS)}")
         self.goal = resolve_goal(self.text, self.scene)
+
+    @property
+    def fixes_object_track(self) -> bool:
+        """With a goal the object's track is the planned path: the post-processing must not
+        rebuild it from where the fingers touch (``consistent_track``), which drops the object
+        where a hand seems to let go."""
+        return self.goal is not None and "goal_path" in self.config.terms
 
     @property
     def support(self) -> Callable[[np.ndarray], np.ndarray] | None:
