@@ -63,7 +63,8 @@ class GraspConfig:
             is used (its pad is pressed onto the object); the others keep their angles.
         min_bend: a finger counts as used only if its joints are rotated this much in all
             (radians) from the flat hand (:attr:`HumanMotion.finger_bend`; the ground-truth
-            fingers that touch bend 0.24 rad or more, an opened hand's 0).
+            fingers within 2 cm at a key frame bend 0.238 rad or more on 20 test items,
+            an opened hand's 0).
         touch: a frame belongs to a hand's window when some finger's skin is within this.
         lifted: the reference object counts as lifted above this height over its start.
         squeeze: depth the used pads are placed inside the surface.
