@@ -7,12 +7,16 @@ Per side, all T frames are fitted together with torch on the CPU:
    the wrist rotation moves) and the tracked ones; the translation puts the model's wrist on the
    tracked wrist. Frames with too few confident palm keypoints are interpolated (slerp).
 2. **Optimisation** (Adam, learning rates decayed 100x, a fixed number of steps): a residual
-   wrist rotation, the translation, an optional per-sequence hand scale, 24 PCA pose coefficients
-   and a small full 45-D residual, minimising
+   wrist rotation, the translation, an optional per-sequence hand scale and 24 PCA pose
+   coefficients (the fingers in the hand model's PCA space; ``residual=True`` adds a small full
+   45-D residual), minimising
    - a robust keypoint loss (Huber or Geman-McClure on the distance, weighted by confidence),
    - temporal terms: squared keypoint velocity and acceleration (noise is rough, motion smooth),
-   - a pose prior: small PCA coefficients, a smaller 45-D residual, joint limits when the model
-     has them.
+   - a pose prior: small PCA coefficients, the coefficients over the model's PCA variances
+     (``w_mahalanobis``: toward the model's pose distribution), a smaller 45-D residual, joint
+     limits when the model has them.
+3. **Gaps**: frames without any confident keypoint (the hand out of view) get the pose of the
+   observed frames around them (:func:`fill_gaps`) and are flagged (``HandFit.filled``).
 
 Units: metres, radians.
 """

@@ -22,7 +22,9 @@ therefore adds cues the fitted tracks give:
   for ``persist`` frames; the release is the end of the still phase of the last wrist-speed
   minimum before that (the hand stops, lets go, then moves away), moved later by the lag of the
   smoothing (:func:`smoothing_lag`: a hand that pulls back faster than it set the object down
-  has its smoothed speed minimum 1-2 frames early).
+  has its smoothed speed minimum 1-2 frames early). A giver in a handover is released when its
+  fingertips leave the object the receiver carries (``handover_from`` of
+  :func:`detect_release`).
 
 ``method="paper"`` keeps the earlier rule (the first speed minimum with the thumb and two more
 tips within the gate, release at an absolute 2 cm) for comparison; docs/reconstruction.md has
