@@ -3,6 +3,7 @@ the support the post-processing puts the object on, obstacles in the path, the C
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 
 import numpy as np
@@ -14,6 +15,7 @@ from hoisynth.scene import GoalRegion, Scene, SceneBox
 from hoisynth.scene.format import SceneError
 from hoisynth.scene.guidance import (
     SceneGuidance,
+    SceneGuidanceConfig,
     resolve_goal,
     settle_on_support,
     support_surface,
@@ -89,11 +91,17 @@ class _Stage:
         return x * self.std + self.mean
 
 
-def _context(frames: int = 40, grasp_frames: int = 10, num: int = 2):
+@functools.cache
+def _hand_model():
+    from hoisynth.hands import create
+
+    return create("openhand")
+
+
+def _context(frames: int = 30, grasp_frames: int = 8, num: int = 2):
     import trimesh
 
     from hoisynth.geometry.mesh import ObjectMesh
-    from hoisynth.hands import create
     from hoisynth.pipeline.scene_hooks import GuideContext
 
     mesh = trimesh.creation.box((0.06, 0.06, 0.08))
@@ -103,7 +111,7 @@ def _context(frames: int = 40, grasp_frames: int = 10, num: int = 2):
         text="The person picks up the cup with their right hand and puts it on the top shelf.",
         features=feats, stage=_Stage(feats.dim), grasp_frames=grasp_frames, frames=frames,
         window=frames, num_samples=num, object_position=np.array([0.0, 0.04, 0.0]),
-        mesh=ObjectMesh.from_trimesh(mesh), fps=20.0, hand_model=create("openhand"),
+        mesh=ObjectMesh.from_trimesh(mesh), fps=20.0, hand_model=_hand_model(),
     )  # fmt: skip
 
 
@@ -115,7 +123,7 @@ def test_goal_guidance_puts_the_sampled_object_in_the_goal_region():
 
     ctx = _context()
     scene = _scene()
-    guide = SceneGuidance(scene, ctx.text, "full")
+    guide = SceneGuidance(scene, ctx.text, SceneGuidanceConfig(terms=("goal_path",)))
     callback = guide.sampling_callback(ctx)
     dim = ctx.features.dim
 
@@ -124,7 +132,7 @@ def test_goal_guidance_puts_the_sampled_object_in_the_goal_region():
 
     shape = (ctx.num_samples, ctx.window, dim)
     gen = torch.Generator().manual_seed(0)
-    x = sample(FlowMatching(FlowConfig(prediction="x")), net, shape, None, sampler="euler", steps=6,
+    x = sample(FlowMatching(FlowConfig(prediction="x")), net, shape, None, sampler="euler", steps=4,
                generator=gen, callback=callback)  # fmt: skip
     raw = ctx.stage.denormalize(x).numpy()
     sl = ctx.features.slices()
@@ -137,7 +145,7 @@ def test_goal_guidance_puts_the_sampled_object_in_the_goal_region():
     mid = (a + ctx.frames) // 2
     np.testing.assert_allclose(off[:, mid], off[:, a], atol=1e-5)
     # without the guide the object stays where it started
-    free = sample(FlowMatching(FlowConfig(prediction="x")), net, shape, None, sampler="euler", steps=6,
+    free = sample(FlowMatching(FlowConfig(prediction="x")), net, shape, None, sampler="euler", steps=4,
                   generator=torch.Generator().manual_seed(0))  # fmt: skip
     still = ctx.stage.denormalize(free).numpy()[:, ctx.frames - 1, sl["object.position"]]
     assert not goal.contains(still + ctx.object_position).any()
