@@ -16,7 +16,7 @@ wheel carries Google's Apache-2.0 ``hand_landmarker.task``). Steps:
    hands). The palm (and the root depth) comes from the hand model's rigid palm at that
    size: its six palm keypoints, oriented like the lifted ones, posed by PnP on their six image
    landmarks, replace the lifted ones, and each finger is moved with its base
-   (:func:`attach_fingers`; MediaPipe's wrist sits 3-6 cm off the model's, mostly in depth).
+   (:func:`attach_fingers`; MediaPipe's wrist sits 2-7 cm off the model's, mostly in depth).
    The per-frame translations are smoothed over time (a median of 5 frames), the
    keypoints are moved into the world by the camera's extrinsics.
 3. The keypoints, with the handedness score as confidence (0 where no hand was found), become a
@@ -420,7 +420,7 @@ def lift_landmarks(
             (:func:`rest_keypoints`): the hand's palm then is the model's rigid palm (wrist,
             thumb base, four finger bases), posed by PnP on those six image landmarks, with
             the lifted fingers attached to it (:func:`attach_fingers`); not the world
-            landmarks' shape, whose PnP depth is 3-15 % too far and whose wrist sits 3-6 cm
+            landmarks' shape, whose PnP depth is 3-15 % too far and whose wrist sits 2-7 cm
             off the model's on rendered hands. None: from the world landmarks.
 
     Returns:
