@@ -348,3 +348,27 @@ def test_two_stage_resume_keeps_each_stage_s_own_settings(tiny_dataset, tmp_path
     train_two_stage("default", tiny_dataset, out, ["progress=false"], resume=True)
     assert {s: resolve_checkpoint(out / s).name for s in ("grasp", "full")} == steps
     assert (out / "model.json").is_file() and (out / "bps.npz").is_file()
+
+
+def test_train_cli_stop_at_stops_early_and_resume_finishes(tiny_dataset, tmp_path):
+    """``hoisynth train --stop-at N`` writes step N (the schedule still ends at max_steps);
+    ``--resume`` then trains to max_steps; a two-stage preset refuses it in one line."""
+    from typer.testing import CliRunner
+
+    from hoisynth.cli import app
+    from hoisynth.training.checkpoint import resolve_checkpoint
+
+    out = tmp_path / "full"
+    args = ["train", "--preset", "default-full", "--data", str(tiny_dataset), "--out", str(out),
+            "max_steps=6", "batch_size=2", "progress=false", "ckpt_every=3", "warmup_steps=1",
+            "backbone_overrides.dim=16", "backbone_overrides.ff_dim=32",
+            "backbone_overrides.num_layers=1"]  # fmt: skip
+    runner = CliRunner()
+    res = runner.invoke(app, [*args, "--stop-at", "3"])
+    assert res.exit_code == 0, res.output
+    assert "trained to step 3" in res.output and resolve_checkpoint(out).name == "step_000003"
+    res = runner.invoke(app, ["train", "--resume", "--out", str(out), "progress=false"])
+    assert res.exit_code == 0, res.output
+    assert resolve_checkpoint(out).name == "step_000006"
+    res = runner.invoke(app, ["train", "--preset", "default", "--stop-at", "3"])
+    assert res.exit_code != 0 and "one stage" in res.output

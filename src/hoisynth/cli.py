@@ -1235,6 +1235,10 @@ def train(
     list_presets: Annotated[bool, typer.Option(help="Print the preset names and exit.")] = False,
     hand_model: HandModelOption = None,
     mano_dir: ManoDirOption = None,
+    stop_at: Annotated[
+        int | None,
+        typer.Option(help="Stop at this step; the schedule still runs to max_steps (resumable)."),
+    ] = None,
 ) -> None:
     """Train a stage model; extra KEY=VALUE arguments override config fields (e.g. lr=3e-4).
 
@@ -1258,6 +1262,11 @@ def train(
     if mano_dir is not None and (hand_model == "mano" or _dataset_hand_model(data) == "mano"):
         overrides.append(f"data.options.mano_dir={mano_dir}")
     if preset in TWO_STAGE_PRESETS or preset in SINGLE_STAGE_PRESETS:
+        if stop_at is not None:
+            raise HoisynthError(
+                f"--stop-at works on one stage; train {preset}'s stages one by one "
+                f"(--preset {preset}-full ...) to stop one early"
+            )
         from hoisynth.training.two_stage import train_two_stage
 
         folder = train_two_stage(preset, data, out or Path("runs") / preset, overrides, resume)
@@ -1265,7 +1274,9 @@ def train(
         return
     if data is not None:
         overrides.append(f"data.path={data}")
-    result = train_command(config, preset, resume, out, overrides)
+    if stop_at is not None and stop_at < 1:
+        raise HoisynthError(f"--stop-at must be a positive step, got {stop_at}")
+    result = train_command(config, preset, resume, out, overrides, stop_at=stop_at)
     last = f", last loss {result.losses[-1]:.4f}" if result.losses else ""
     typer.echo(
         f"trained to step {result.step}{last}; checkpoint {result.checkpoint} in {result.out_dir}"

@@ -781,8 +781,9 @@ def train_command(
     resume: bool = False,
     out: str | Path | None = None,
     overrides: list[str] | tuple[str, ...] = (),
+    stop_at: int | None = None,
 ) -> TrainResult:
-    """What ``hoisynth train --config FILE | --preset NAME [--resume] [--out DIR] [k=v ...]``
-    runs (also under ``torchrun``)."""
+    """What ``hoisynth train --config FILE | --preset NAME [--resume] [--out DIR] [--stop-at N]
+    [k=v ...]`` runs (also under ``torchrun``)."""
     cfg = resolve_train_config(config_file, preset, overrides, resume, out)
-    return train(cfg, resume=resume)
+    return train(cfg, resume=resume, stop_at=stop_at)
