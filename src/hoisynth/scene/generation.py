@@ -1,14 +1,16 @@
-"""What ``hoisynth generate --scene`` does: read the scene, check the model takes one, encode it.
+"""What ``hoisynth generate --scene`` does: read the scene, decide how it is used, encode it.
 
 The scene file is read first (a broken file gets its own message), then the model is checked
-from its ``full/config.json`` alone, before any weights load: a model whose interaction stage
+from its ``full/config.json`` alone, before any weights load. A model whose interaction stage
 has no scene input (the shipped one, whose DiTs are built with ``context_dim = scene_dim = 0``,
-or the ``none``-encoder control of a scene fine-tune) is refused in one line. A scene model
-(:mod:`hoisynth.scene.training`) gets the scene's encoder input, prepared like its training
-data (:func:`~hoisynth.scene.features.prepare_scene_input`, the training run's point count), and
-each generated sequence keeps the scene in ``metadata["scene"]`` (a scene file) or the file's
-name (``metadata["scene_file"]``, points or meshes), so the scene metrics can be recomputed
-from the saved samples.
+or the ``none``-encoder control of a scene fine-tune) runs **scene guidance** by default
+(:mod:`hoisynth.scene.guidance`, ``--scene-guidance auto``; every prompt is checked against the
+scene's goals here); ``--scene-guidance off`` with such a model is refused in one line. A scene
+model (:mod:`hoisynth.scene.training`) gets the scene's encoder input, prepared like its
+training data (:func:`~hoisynth.scene.features.prepare_scene_input`, the training run's point
+count), and guidance too when ``full`` or ``goal`` is asked for. Each generated sequence keeps
+the scene in ``metadata["scene"]`` (a scene file) or the file's name (``metadata["scene_file"]``,
+points or meshes), so the scene metrics can be recomputed from the saved samples.
 """
 
 from __future__ import annotations
