@@ -135,13 +135,20 @@ def test_retarget_cli_writes_trajectory_and_refuses_bad_input(tiny_dataset, tmp_
         Retargeting.load(bad)
 
 
-def _ramp_lag(robot_name: str, joint: str, feedforward: bool) -> float:
-    """Largest tracking error (rad) of ``joint`` while it closes 1.2 rad in 0.5 s, hand in the air."""
+def _ramp_lag(
+    robot_name: str, joint: str, feedforward: bool, kp_scale: float | None = None
+) -> float:
+    """Largest tracking error (rad) of ``joint`` while it closes 1.2 rad in 0.5 s, hand in the air
+    (``kp_scale``: the robot's finger stiffness factor instead of its default)."""
+    import dataclasses
+
     from hoisynth.sim.retarget import RobotTrajectory
     from hoisynth.sim.rollout import ControlConfig, run_trial
     from hoisynth.sim.scene import SceneConfig, build_scene
 
     robot = load_robot(robot_name, "right")
+    if kp_scale is not None:
+        robot = dataclasses.replace(robot, finger_kp_scale=kp_scale)
     names = FrameIK(robot, None, IKWeights()).joint_names
     box = np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (0.0, 0.04)])
     scene = build_scene({"right": robot}, {"right": names}, box, np.zeros((0, 3), int), 1.0,
@@ -164,12 +171,35 @@ def _ramp_lag(robot_name: str, joint: str, feedforward: bool) -> float:
 
 
 def test_feedforward_removes_the_shadow_servo_lag():
-    """The Shadow's weak servos (kp 1, damping 0.05) trail a closing finger; the feed-forward
-    of (kv + damping) / kp times the target velocity brings them onto it."""
-    lag = _ramp_lag("shadow", "rh_FFJ3", feedforward=False)
-    fed = _ramp_lag("shadow", "rh_FFJ3", feedforward=True)
+    """The Shadow's MJCF servos (kp 1, damping 0.05) trail a closing finger; the feed-forward
+    of (kv + damping) / kp times the target velocity brings them onto it (measured at the MJCF's
+    gains: the shipped ``finger_kp_scale`` 3 trails a third as much)."""
+    lag = _ramp_lag("shadow", "rh_FFJ3", feedforward=False, kp_scale=1.0)
+    fed = _ramp_lag("shadow", "rh_FFJ3", feedforward=True, kp_scale=1.0)
     assert lag > 0.08, lag
     assert fed < 0.5 * lag, (fed, lag)
+
+
+def test_shadow_finger_servos_are_stiffer_with_the_same_torque_caps():
+    """Finger actuators: kp 3 x the MJCF's (Menagerie's soft tuning), force caps unchanged; the
+    wrist's and the Allegro's gains untouched."""
+    from hoisynth.sim.scene import SceneConfig, build_scene
+
+    box = np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (0.0, 0.04)])
+    for name, factor in (("shadow", 3.0), ("allegro", 1.0)):
+        robot = load_robot(name, "right")
+        names = FrameIK(robot, None, IKWeights()).joint_names
+        m = build_scene({"right": robot}, {"right": names}, box, np.zeros((0, 3), int), 1.0,
+                        SceneConfig()).model  # fmt: skip
+        ref = kinematic_spec(robot).compile()  # the MJCF as shipped (plus a free joint)
+        for a in range(ref.nu):
+            got = m.actuator("right/" + ref.actuator(a).name).id
+            wrist = "WRJ" in ref.actuator(a).name
+            want = ref.actuator_gainprm[a, 0] * (1.0 if wrist else factor)
+            assert m.actuator_gainprm[got, 0] == pytest.approx(want), ref.actuator(a).name
+            assert m.actuator_biasprm[got, 1] == pytest.approx(-want), ref.actuator(a).name
+            if name == "shadow":
+                np.testing.assert_allclose(m.actuator_forcerange[got], ref.actuator_forcerange[a])
 
 
 def test_squeeze_needs_contacts_that_press_against_each_other():

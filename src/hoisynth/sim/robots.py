@@ -73,6 +73,8 @@ class RobotHand:
         world_scale: default world scale (robot size / human size).
         finger_kv: velocity gain to set on position actuators that ship one (None: keep).
         force_limit: torque cap on finger actuators in N m (None: the model's own).
+        finger_kp_scale: factor on the position gain (stiffness) of every finger actuator (not
+            the wrist's); their torque caps are unchanged.
         armature: rotor inertia added to every finger joint in simulation (kg m^2). Without it
             the Allegro's stiff servos (kp 24 on links of ~1e-6 kg m^2) are unstable at 2 ms
             steps: implicit integration covers the velocity gain, not the position gain.
@@ -94,6 +96,7 @@ class RobotHand:
     world_scale: float
     finger_kv: float | None = None
     force_limit: float | None = None
+    finger_kp_scale: float = 1.0
     armature: float = 0.0
     table_exclude: tuple[str, ...] = ()
     wrist_joints: tuple[str, ...] = ()
@@ -168,6 +171,11 @@ def _shadow(side: str) -> RobotHand:
         palm_axes=((0, 0, 1), (0, -1, 0), (1, 0, 0) if side == "right" else (-1, 0, 0)),
         palm_center=(0.0, 0.0, 0.04),
         world_scale=1.0,
+        # Menagerie's servos (kp 0.4-1.5 N m/rad) are a soft tuning of the model, not the hand's
+        # capability: at kp x1 an accepted grasp's servos use at most 45 % of their torque caps
+        # while the object slips; x3 with the same caps also holds items 1 and 9 of the 20 test
+        # items (docs/physics.md, session 8)
+        finger_kp_scale=3.0,
         armature=0.0002,
         table_exclude=(f"{p}forearm",),
         wrist_joints=(f"{p}WRJ1", f"{p}WRJ2"),

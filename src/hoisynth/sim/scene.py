@@ -203,6 +203,13 @@ def _handles(
         if robot.force_limit is not None:
             m.actuator_forcelimited[a] = 1
             m.actuator_forcerange[a] = [-robot.force_limit, robot.force_limit]
+        tid = int(m.actuator_trnid[a, 0])
+        wrist = m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and (
+            m.joint(tid).name.removeprefix(pre) in robot.wrist_joints
+        )
+        if robot.finger_kp_scale != 1.0 and not wrist:  # a stiffer position loop, same caps
+            m.actuator_gainprm[a, 0] *= robot.finger_kp_scale
+            m.actuator_biasprm[a, 1] *= robot.finger_kp_scale
     actuators = []
     joint_actuator = {}
     for a in range(m.nu):
