@@ -261,28 +261,7 @@ class _GraspSolver:
             jac[:, ~free] = 0.0
             return np.concatenate(rows), jac
 
-        q = q0.copy()
-        lam = 1e-4
-        e, jac = residuals(q)
-        cost = float(e @ e)
-        eye = np.eye(m.nv)
-        for _ in range(cfg.iters):
-            dq = -np.linalg.solve(jac.T @ jac + lam * eye, jac.T @ e)
-            qn = q.copy()
-            mujoco.mj_integratePos(m, qn, dq, 1.0)
-            qn[ik.qadr] = np.clip(qn[ik.qadr], ik.lo, ik.hi)
-            en, jn = residuals(qn)
-            cn = float(en @ en)
-            if cn < cost:
-                q, e, jac, cost = qn, en, jn, cn
-                lam = max(lam * 0.3, 1e-7)
-                if np.linalg.norm(dq) < 1e-6:
-                    break
-            else:
-                lam *= 10.0
-                if lam > 1e3:
-                    break
-        return q
+        return ik.least_squares(q0.copy(), residuals, cfg.iters, damping=1e-4, step_tol=1e-6)
 
     def describe(self, q: np.ndarray, q0: np.ndarray, used: list[int], targets: np.ndarray):
         """(contact points, inward normals, pad errors, penetration, shift, turn) at ``q``."""

@@ -214,9 +214,21 @@ class FrameIK:
 
     def solve(self, q, tips, palm_rot, palm_pos, q_prev, iters):
         """One frame: returns the new (nq,) qpos. Shapes: tips (K, 3), palm_rot (3, 3)."""
-        m, w = self.model, self.w
-        lam = w.damping
-        e, jac = self._residuals(q, tips, palm_rot, palm_pos, q_prev)
+        return self.least_squares(
+            q,
+            lambda x: self._residuals(x, tips, palm_rot, palm_pos, q_prev),
+            iters,
+            self.w.damping,
+            self.w.step_tol,
+        )
+
+    def least_squares(self, q, residuals, iters: int, damping: float, step_tol: float):
+        """Levenberg-Marquardt on ``residuals(q) -> (e, J)`` (J: (R, nv)), stepping on the
+        model's configuration manifold and clipping the hand joints to their ranges; returns
+        the best (nq,) qpos found."""
+        m = self.model
+        lam = damping
+        e, jac = residuals(q)
         cost = float(e @ e)
         eye = np.eye(m.nv)
         for _ in range(iters):
@@ -224,12 +236,12 @@ class FrameIK:
             qn = q.copy()
             mujoco.mj_integratePos(m, qn, dq, 1.0)
             qn[self.qadr] = np.clip(qn[self.qadr], self.lo, self.hi)
-            en, jn = self._residuals(qn, tips, palm_rot, palm_pos, q_prev)
+            en, jn = residuals(qn)
             cn = float(en @ en)
             if cn < cost:
                 q, e, jac, cost = qn, en, jn, cn
                 lam = max(lam * 0.3, 1e-7)
-                if np.linalg.norm(dq) < w.step_tol:
+                if np.linalg.norm(dq) < step_tol:
                     break
             else:
                 lam *= 10.0
