@@ -177,20 +177,26 @@ def test_hand_clearance_moves_a_hand_out_of_a_box():
     torch.testing.assert_close(out[0, :, sl["left.transl"]], raw[0, :, sl["left.transl"]])
 
 
-def test_settle_on_support_lowers_a_hovering_object_onto_the_board():
+def _handless_triangle(transl):
+    """A sequence of a small triangle object along ``transl`` (n, 3) with no hand present."""
     from hoisynth.data.sequence import HandTrack, HOISequence
 
+    n = len(transl)
+    verts = np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0.05]], np.float32)
+    hand = HandTrack(np.zeros((n, 3), np.float32), np.zeros((n, 45), np.float32),
+                     np.zeros((n, 3), np.float32), present=False)  # fmt: skip
+    return HOISequence(fps=20.0, object_name="o", object_vertices=verts,
+                       object_faces=np.array([[0, 1, 2]]), object_transl=transl,
+                       object_orient=np.zeros((n, 3), np.float32),
+                       hands={"right": hand, "left": hand})  # fmt: skip
+
+
+def test_settle_on_support_lowers_a_hovering_object_onto_the_board():
     n = 6
     transl = np.zeros((n, 3), np.float32)
     transl[:, 2] = [0.3, 0.25, 0.204, 0.204, 0.204, 0.204]
     transl[:, 1] = 0.45
-    verts = np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0.05]], np.float32)
-    hand = HandTrack(np.zeros((n, 3), np.float32), np.zeros((n, 45), np.float32),
-                     np.zeros((n, 3), np.float32), present=False)  # fmt: skip
-    seq = HOISequence(fps=20.0, object_name="o", object_vertices=verts,
-                      object_faces=np.array([[0, 1, 2]]), object_transl=transl,
-                      object_orient=np.zeros((n, 3), np.float32),
-                      hands={"right": hand, "left": hand})  # fmt: skip
+    seq = _handless_triangle(transl)
     out = settle_on_support(seq, support_surface(_scene()))
     np.testing.assert_allclose(out.object_transl[2:, 2], 0.2, atol=1e-6)
     np.testing.assert_allclose(out.object_transl[:2], seq.object_transl[:2])
@@ -204,18 +210,11 @@ def test_settle_on_support_lowers_a_hovering_object_onto_the_board():
 
 
 def test_refine_needs_no_hand_for_an_object_resting_on_a_shelf():
-    from hoisynth.data.sequence import HandTrack, HOISequence
     from hoisynth.refine import unsupported_frames
 
     n = 5
     transl = np.tile(np.array([0.0, 0.45, 0.2], np.float32), (n, 1))
-    verts = np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0.05]], np.float32)
-    hand = HandTrack(np.zeros((n, 3), np.float32), np.zeros((n, 45), np.float32),
-                     np.zeros((n, 3), np.float32), present=False)  # fmt: skip
-    seq = HOISequence(fps=20.0, object_name="o", object_vertices=verts,
-                      object_faces=np.array([[0, 1, 2]]), object_transl=transl,
-                      object_orient=np.zeros((n, 3), np.float32),
-                      hands={"right": hand, "left": hand})  # fmt: skip
+    seq = _handless_triangle(transl)
     assert unsupported_frames(seq).all()  # 20 cm above the table
     assert not unsupported_frames(seq, support=support_surface(_scene())).any()
 
