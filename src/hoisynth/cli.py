@@ -1577,6 +1577,22 @@ def data_synth(
             "goal that the carry must clear (test scenes for collision rates).",
         ),
     ] = False,
+    two_hand_min_size: Annotated[
+        float,
+        typer.Option(help="Objects at least this big (m) may be held with both hands (v2: 0.1)."),
+    ] = 0.06,
+    two_hand_share: Annotated[
+        float,
+        typer.Option(help="Share of both-hand sequences for objects held either way (v2: 0.2)."),
+    ] = 0.3,
+    check_two_hands: Annotated[
+        bool,
+        typer.Option(
+            "--check-two-hands/--no-check-two-hands",
+            help="Two-hand grasps chosen so the hands are not inside each other (> 3 mm); "
+            "--no-check-two-hands with --two-hand-min-size 0.1 --two-hand-share 0.2 is data v2.",
+        ),
+    ] = True,
 ) -> None:
     """Generate the synthetic HOI dataset (the embedded default training data)."""
     _check_output_folder(out)
@@ -1586,6 +1602,8 @@ def data_synth(
         raise HoisynthError("--num and --num-test must be >= 0")
     if not 0.0 <= goal_prob <= 1.0:
         raise HoisynthError(f"--goal-prob must be in [0, 1], got {goal_prob}")
+    if not 0.0 <= two_hand_share <= 1.0:
+        raise HoisynthError(f"--two-hand-share must be in [0, 1], got {two_hand_share}")
     if obstacles_in_path and not scenes:
         raise HoisynthError("--obstacles-in-path needs --scenes (obstacles stand in scenes)")
     config = SynthConfig(
@@ -1600,6 +1618,9 @@ def data_synth(
         scene_goal_prob=goal_prob,
         scene_obstacle_in_path=obstacles_in_path,
         actions=[a.strip() for a in actions.split(",")] if actions else None,
+        two_hand_min_size_m=two_hand_min_size,
+        two_hand_share=two_hand_share,
+        two_hand_clearance_m=0.003 if check_two_hands else None,
     )
     composer = None
     if scenes:  # the scene layer sits above the data layer: passed in

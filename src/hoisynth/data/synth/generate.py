@@ -64,6 +64,13 @@ CANONICAL_HAND_FROM = {
     "right": np.array([0.25, -0.25, 0.05]),
     "left": np.array([-0.25, -0.25, 0.05]),
 }
+#: Where each hand comes from when both hold one object (object frame, before the yaw): from
+#: the object's own side, so that the two grasps land on opposite sides instead of both on the
+#: front face (data v1-v2 drew two-hand holds from the one-hand library and stacked the hands).
+PAIR_HAND_FROM = {
+    "right": np.array([0.35, -0.06, 0.05]),
+    "left": np.array([-0.35, -0.06, 0.05]),
+}
 #: Rest position of the wrist on the table, world frame (z is set so the hand clears the table).
 REST_WRIST_XY = {"right": (0.22, -0.30), "left": (-0.22, -0.30)}
 
@@ -92,6 +99,15 @@ class SynthConfig:
     scene_obstacle_in_path: bool = False
     #: restrict the drawn actions to these classes (None: all of ``ACTIONS``)
     actions: list[str] | None = None
+    #: objects at least this big (m) may be held with both hands (families that are always
+    #: two-handed aside); data v1-v2 used 0.10, which left every object under 10 cm one-handed
+    two_hand_min_size_m: float = 0.06
+    #: the share of both-hand sequences among objects that may be held either way (v1-v2: 0.2)
+    two_hand_share: float = 0.30
+    #: two hands holding one object must not be deeper than this (m) in each other at the grasp;
+    #: the pair of grasps is chosen to meet it, and a one-hand-optional object falls back to
+    #: one hand when no pair does. None: no check (data v1-v2, which have stacked hands).
+    two_hand_clearance_m: float | None = 0.003
 
 
 @dataclass
@@ -201,12 +217,21 @@ class ObjectGrasps:
 
     name: str
     by_side: dict[str, list[tuple[GraspResult, float]]] = field(default_factory=dict)
+    #: per side, grasps for holding the object with both hands (each hand from its own side of
+    #: the object, yaw 0, no handles); empty for objects only ever held with one hand
+    pairs: dict[str, list[tuple[GraspResult, float]]] = field(default_factory=dict)
+
+
+def needs_pair_grasps(obj: ProceduralObject, config: SynthConfig) -> bool:
+    """Whether sequences of ``obj`` may hold it with both hands (and so need pair grasps)."""
+    return obj.two_handed or obj.size_m >= config.two_hand_min_size_m
 
 
 def synthesize_object_grasps(
-    name: str, synth: GraspSynthesizer, steps_seed: int = 0, per_side: int = 2
+    name: str, synth: GraspSynthesizer, steps_seed: int = 0, per_side: int = 2, pair: bool = False
 ) -> ObjectGrasps:
-    """Up to ``per_side`` grasps per hand on the best-facing regions of a built-in object."""
+    """Up to ``per_side`` grasps per hand on the best-facing regions of a built-in object; with
+    ``pair`` the grasps of a two-hand hold (:data:`PAIR_HAND_FROM`, stored in ``pairs``)."""
     from hoisynth.geometry.sdf_grid import SDFGrid
 
     obj = builtin_object(name)
@@ -214,10 +239,12 @@ def synthesize_object_grasps(
     sdf = SDFGrid.from_mesh(mesh, resolution=48, padding=0.12)
     result = ObjectGrasps(name)
     for side in SIDES:
-        hand_from = CANONICAL_HAND_FROM[side]
-        yaw_h = handle_yaw(obj, side)
+        hand_from = (PAIR_HAND_FROM if pair else CANONICAL_HAND_FROM)[side]
+        yaw_h = None if pair else handle_yaw(obj, side)
         candidates = []
         for i, region in enumerate(obj.grasp_regions):
+            if pair and region.kind == "handle":
+                continue  # two hands hold the body; a handle is for one
             if region.kind == "handle" and yaw_h is not None:
                 # Grasped with the object turned so the handle faces the hand.
                 local_from = Rotation.from_euler("z", -yaw_h).apply(hand_from)
@@ -241,7 +268,7 @@ def synthesize_object_grasps(
             gtype = choose_grasp_type(region.kind, region.radius, np.random.default_rng(1))
             grasp = synth.synthesize(mesh, sdf, region, side, candidates[0][2], gtype, seed=99)
             grasps.append((grasp, candidates[0][3]))
-        result.by_side[side] = grasps
+        (result.pairs if pair else result.by_side)[side] = grasps
     return result
 
 
@@ -253,6 +280,84 @@ def _blend_pose(
     v = value[:, None]
     low = relaxed + np.clip(v, 0, 1) * (open_ - relaxed)
     return np.where(v <= 1.0, low, open_ + np.clip(v - 1.0, 0, 1) * (grasp - open_))
+
+
+def _grasp_options(
+    spec: SequenceSpec, grasps: ObjectGrasps, side: str, yaw: float | None
+) -> list[tuple[GraspResult, float]]:
+    options = grasps.by_side[side]
+    if spec.action == "turn_over":
+        # Rolled upside down, a hand that grasped from above would end under the object,
+        # inside the table: turn objects over with grasps from the side.
+        options = [g for g in options if g[0].approach[2] > -0.5] or options
+    if yaw is not None:  # the second hand must agree with the yaw already chosen
+        same = [g for g in options if abs(g[1] - yaw) < 1e-6]
+        options = same or [g for g in options if g[0].region_kind != "handle"] or options
+    return options
+
+
+def _choose_grasps(
+    spec: SequenceSpec, grasps: ObjectGrasps, rng: np.random.Generator
+) -> tuple[dict[str, GraspResult], float | None]:
+    """Each holder's grasp drawn at random; the first holder's grasp fixes the object's yaw."""
+    holders = ["right", "left"] if spec.active_hands == "both" else [spec.active_hands]
+    if spec.action == "pass":
+        holders = [spec.active_hands, "left" if spec.active_hands == "right" else "right"]
+    chosen: dict[str, GraspResult] = {}
+    yaw = None
+    for side in holders:
+        options = _grasp_options(spec, grasps, side, yaw)
+        grasp, g_yaw = options[int(rng.integers(len(options)))]
+        chosen[side] = grasp
+        yaw = g_yaw if yaw is None else yaw
+    return chosen, yaw
+
+
+def two_hand_penetration(kin: HandKinematics, a: GraspResult, b: GraspResult) -> float:
+    """How deep (m) two grasps of one object are in each other (both in the object's frame):
+    the deeper of either hand's vertices inside the other hand's surface."""
+    from hoisynth.geometry.penetration import mesh_penetration_depth, vertex_normals
+
+    verts = [kin.vertices(g.side, *kin.grasp_wrist_local(g), g.hand_pose)[None] for g in (a, b)]
+    faces = [kin.hand.faces(g.side).numpy() for g in (a, b)]
+    normals = [vertex_normals(v, f) for v, f in zip(verts, faces, strict=True)]
+    depth_a = mesh_penetration_depth(verts[0], verts[1], normals[1])[0]
+    depth_b = mesh_penetration_depth(verts[1], verts[0], normals[0])[0]
+    return float(max(depth_a[0], depth_b[0]))
+
+
+def _choose_two_hand_grasps(
+    spec: SequenceSpec,
+    obj: ProceduralObject,
+    grasps: ObjectGrasps,
+    kin: HandKinematics,
+    config: SynthConfig,
+    rng: np.random.Generator,
+) -> tuple[dict[str, GraspResult], float | None, SequenceSpec]:
+    """A right and a left grasp that are not inside each other, drawn at random among the pairs
+    that agree on the object's yaw and clear ``config.two_hand_clearance_m``. Without such a
+    pair an object that can be held one-handed is held by the right hand alone (the spec says
+    so, so the texts do too); an always-two-handed object takes the least deep pair."""
+    from dataclasses import replace
+
+    tol = float(config.two_hand_clearance_m or 0.0)
+    pairs = []
+    if all(grasps.pairs.get(side) for side in SIDES):  # grasps made for two-hand holds
+        for right, yaw in grasps.pairs["right"]:
+            for left, _ in grasps.pairs["left"]:
+                pairs.append((two_hand_penetration(kin, right, left), right, left, yaw))
+    for right, yaw in _grasp_options(spec, grasps, "right", None):  # and the one-hand library
+        for left, _ in _grasp_options(spec, grasps, "left", yaw):
+            pairs.append((two_hand_penetration(kin, right, left), right, left, yaw))
+    clean = [p for p in pairs if p[0] <= tol]
+    if not clean and not obj.two_handed:
+        spec = replace(spec, active_hands="right")
+        right, yaw = _grasp_options(spec, grasps, "right", None)[0]
+        return {"right": right}, yaw, spec
+    if not clean:
+        clean = [min(pairs, key=lambda p: p[0])]
+    _, right, left, yaw = clean[int(rng.integers(len(clean)))]
+    return {"right": right, "left": left}, yaw, spec
 
 
 def compose_sequence(
@@ -269,24 +374,10 @@ def compose_sequence(
     from hoisynth.data.texts import TextLabels, generate_texts
 
     rng = np.random.default_rng(spec.seed)
-    holders = ["right", "left"] if spec.active_hands == "both" else [spec.active_hands]
-    if spec.action == "pass":
-        holders = [spec.active_hands, "left" if spec.active_hands == "right" else "right"]
-    # Pick each holder's grasp; the first holder's grasp fixes the object's yaw.
-    chosen: dict[str, GraspResult] = {}
-    yaw = None
-    for side in holders:
-        options = grasps.by_side[side]
-        if spec.action == "turn_over":
-            # Rolled upside down, a hand that grasped from above would end under the object,
-            # inside the table: turn objects over with grasps from the side.
-            options = [g for g in options if g[0].approach[2] > -0.5] or options
-        if yaw is not None:  # the second hand must agree with the yaw already chosen
-            same = [g for g in options if abs(g[1] - yaw) < 1e-6]
-            options = same or [g for g in options if g[0].region_kind != "handle"] or options
-        grasp, g_yaw = options[int(rng.integers(len(options)))]
-        chosen[side] = grasp
-        yaw = g_yaw if yaw is None else yaw
+    if spec.active_hands == "both" and config.two_hand_clearance_m is not None:
+        chosen, yaw, spec = _choose_two_hand_grasps(spec, obj, grasps, kin, config, rng)
+    else:
+        chosen, yaw = _choose_grasps(spec, grasps, rng)
     yaw = float(yaw or 0.0) + float(rng.normal(0.0, 0.12))
     start = np.array([rng.uniform(-0.06, 0.06), rng.uniform(0.0, 0.08), 0.0])
     height = float(obj.mesh.bounds[1][2])
@@ -441,8 +532,11 @@ def draw_specs(config: SynthConfig) -> list[SequenceSpec]:
                     action = "lift_place"
             else:
                 r = rng.random()
-                hands = "right" if r < 0.45 else "left" if r < 0.8 else "both"
-                if hands == "both" and (obj.size_m < 0.1 or action == "pass"):
+                one_hand = 1.0 - config.two_hand_share  # right : left = 0.45 : 0.35 as before
+                hands = "right" if r < 0.5625 * one_hand else "left" if r < one_hand else "both"
+                if hands == "both" and (
+                    obj.size_m < config.two_hand_min_size_m or action == "pass"
+                ):
                     hands = "right" if rng.random() < 0.55 else "left"
             specs.append(SequenceSpec(i, part, name, action, hands, int(rng.integers(2**31))))
     return specs
@@ -469,8 +563,11 @@ def _worker_init(config: SynthConfig, composer: SceneComposer | None = None) -> 
     _WORKER.update(hand=hand, synth=synth, kin=kin, config=config, composer=composer)
 
 
-def _worker_grasps(name: str) -> ObjectGrasps:
-    return synthesize_object_grasps(name, _WORKER["synth"])  # type: ignore[arg-type]
+def _worker_grasps(job: tuple[str, bool]) -> ObjectGrasps:
+    name, pair = job
+    per_side = 1 if pair else 2  # a pair's variety comes from the two hands and the yaw
+    synth: GraspSynthesizer = _WORKER["synth"]  # type: ignore[assignment]
+    return synthesize_object_grasps(name, synth, per_side=per_side, pair=pair)
 
 
 def _worker_sequence(job: tuple[SequenceSpec, ObjectGrasps, str]) -> dict[str, object]:
@@ -489,7 +586,7 @@ def _worker_sequence(job: tuple[SequenceSpec, ObjectGrasps, str]) -> dict[str, o
         "split": spec.split,
         "object": spec.object_name,
         "action": seq.labels["action"],
-        "active_hands": spec.active_hands,
+        "active_hands": seq.labels["active_hands"],
         "frames": seq.num_frames,
         "grasp_frame": seq.labels["grasp_frame"],
         **({"scene_goal": seq.labels["scene_goal"]} if "scene_goal" in seq.labels else {}),
@@ -508,14 +605,16 @@ def _pool(
 def save_grasps(path: Path, grasps: dict[str, ObjectGrasps]) -> None:
     """All grasps as flat arrays (object frame), usable as grasp-guidance references."""
     rows = [
-        (name, side, g, yaw)
+        (name, side, g, yaw, kind)
         for name, og in sorted(grasps.items())
-        for side, items in og.by_side.items()
+        for kind, table in ((0, og.by_side), (1, og.pairs))
+        for side, items in table.items()
         for g, yaw in items
     ]
     atomic_save_npz(
         path,
         object_name=np.array([r[0] for r in rows]),
+        pair=np.array([r[4] for r in rows], dtype=bool),  # a grasp of a two-hand hold
         side=np.array([r[1] for r in rows]),
         grasp_type=np.array([r[2].grasp_type for r in rows]),
         region_kind=np.array([r[2].region_kind for r in rows]),
@@ -559,7 +658,9 @@ def load_grasps(path: str | Path, names: Sequence[str]) -> dict[str, ObjectGrasp
             fingers_in_contact=int(arrays["fingers_in_contact"][i]),
             table_clearance=float("nan"),  # not saved; generation does not use it
         )
-        out[str(name)].by_side[grasp.side].append((grasp, float(arrays["yaw"][i])))
+        pair = "pair" in arrays and bool(arrays["pair"][i])  # files before data v3 have none
+        table = out[str(name)].pairs if pair else out[str(name)].by_side
+        table.setdefault(grasp.side, []).append((grasp, float(arrays["yaw"][i])))
     missing = [n for n, og in out.items() if not all(og.by_side.values())]
     if missing:
         raise HoisynthError(
@@ -604,7 +705,14 @@ def generate_dataset(
     try:
         mapper = pool.imap if pool is not None else map
         grasps = load_grasps(config.grasps_from, names) if config.grasps_from else {}
-        todo = [] if config.grasps_from else names
+        todo = [(n, False) for n in names if n not in grasps]
+        if config.two_hand_clearance_m is not None:  # two-hand holds get grasps of their own
+            todo += [
+                (n, True)
+                for n in names
+                if needs_pair_grasps(builtin_object(n), config)
+                and not (n in grasps and all(grasps[n].pairs.get(s) for s in SIDES))
+            ]
         for og in tqdm(
             mapper(_worker_grasps, todo),
             total=len(todo),
@@ -612,7 +720,12 @@ def generate_dataset(
             unit="obj",
             disable=not progress,
         ):
-            grasps[og.name] = og
+            if og.name in grasps and og.pairs:
+                grasps[og.name].pairs = og.pairs
+            elif og.name in grasps:
+                grasps[og.name].by_side = og.by_side
+            else:
+                grasps[og.name] = og
         jobs = [
             (s, grasps[s.object_name], str(out / s.split / f"{s.index:06d}.npz")) for s in specs
         ]
