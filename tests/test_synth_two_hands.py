@@ -78,13 +78,28 @@ def test_two_hand_choice_takes_a_clean_pair_or_falls_back_to_one_hand(kin) -> No
         np.random.default_rng(0),
     )  # fmt: skip
     assert set(chosen) == {"right"} and spec.active_hands == "right"
-    # An object that is always held with two hands keeps two, the least deep pair.
+    # Even an object that is normally held with two hands: stacked hands are worse data.
     plate = builtin_object("plate_large")
     assert plate.two_handed
     chosen, _, spec = _choose_two_hand_grasps(
         _spec("plate_large"), plate, stacked_only, kin, config, np.random.default_rng(0)
     )
-    assert set(chosen) == {"right", "left"} and spec.active_hands == "both"
+    assert set(chosen) == {"right"} and spec.active_hands == "right"
+
+
+def test_pair_offsets_put_the_two_hands_on_either_side() -> None:
+    from hoisynth.data.objects import GraspRegion
+    from hoisynth.data.synth.generate import pair_offset
+
+    box = np.array([[-0.1, -0.03, 0.0], [0.1, 0.03, 0.05]])  # 20 cm along x
+    lying = GraspRegion("body", (0.0, 0.0, 0.02), (-1.0, 0.0, 0.0), 0.02)
+    right, left = pair_offset(lying, "right", box), pair_offset(lying, "left", box)
+    np.testing.assert_allclose(right, [0.05, 0.0, 0.0])  # min(5 cm, 0.3 x 20 cm)
+    np.testing.assert_allclose(left, [-0.05, 0.0, 0.0])
+    top = GraspRegion("top", (0.0, 0.0, 0.05), (0.0, 0.0, 1.0), 0.03)
+    np.testing.assert_allclose(pair_offset(top, "right", box), [0.05, 0.0, 0.0])
+    upright = GraspRegion("side", (0.0, 0.0, 0.02), (0.0, 0.0, 1.0), 0.03)
+    assert pair_offset(upright, "right", box) is None
 
 
 def test_medium_objects_are_held_with_both_hands_only_from_the_size_set() -> None:

@@ -227,6 +227,29 @@ def needs_pair_grasps(obj: ProceduralObject, config: SynthConfig) -> bool:
     return obj.two_handed or obj.size_m >= config.two_hand_min_size_m
 
 
+def pair_offset(region: GraspRegion, side: str, vertices: np.ndarray) -> np.ndarray | None:
+    """Where a pair's hand grasps relative to the region's centre (object frame, m): along a
+    lying part's axis (a hammer's handle, a banana) or sideways on a top, an end or a rim, each
+    hand toward its own side, so two hands do not share one spot; None for an upright wrap (a
+    cylinder's side), whose two hands already face each other across the object."""
+    axis = np.asarray(region.axis, float)
+    axis = axis / max(float(np.linalg.norm(axis)), 1e-9)
+    if region.kind in WRAP_KINDS:
+        if abs(axis[2]) >= 0.7:
+            return None
+        direction = axis
+    else:  # across the face: the object's x axis in the face's plane
+        direction = np.array([1.0, 0.0, 0.0]) - axis[0] * axis
+        if np.linalg.norm(direction) < 0.3:
+            return None  # a face looking sideways (an end): its hands are already apart
+    direction = direction / np.linalg.norm(direction)
+    if direction[0] < 0:
+        direction = -direction
+    extent = np.ptp(np.asarray(vertices, float) @ direction)
+    spacing = min(0.05, 0.3 * float(extent))
+    return (spacing if side == "right" else -spacing) * direction
+
+
 def synthesize_object_grasps(
     name: str, synth: GraspSynthesizer, steps_seed: int = 0, per_side: int = 2, pair: bool = False
 ) -> ObjectGrasps:
@@ -243,14 +266,17 @@ def synthesize_object_grasps(
         yaw_h = None if pair else handle_yaw(obj, side)
         candidates = []
         for i, region in enumerate(obj.grasp_regions):
-            if pair and region.kind == "handle":
-                continue  # two hands hold the body; a handle is for one
+            if pair and region.kind == "handle" and abs(region.axis[2]) > 0.9:
+                continue  # a mug's handle is for one hand; two hands hold the body
             if region.kind == "handle" and yaw_h is not None:
                 # Grasped with the object turned so the handle faces the hand.
                 local_from = Rotation.from_euler("z", -yaw_h).apply(hand_from)
                 candidates.append((1.0, i, local_from, yaw_h))
             else:
-                candidates.append((_region_score(region, hand_from), i, hand_from, 0.0))
+                score = _region_score(region, hand_from)
+                if pair:  # each hand on the part on its own side (a hammer's head and handle)
+                    score += 3.0 * (1.0 if side == "right" else -1.0) * float(region.center[0])
+                candidates.append((score, i, hand_from, 0.0))
         candidates.sort(key=lambda c: c[0], reverse=True)
         grasps = []
         for k, (_, i, local_from, yaw) in enumerate(candidates[:per_side]):
@@ -258,9 +284,11 @@ def synthesize_object_grasps(
             rng = np.random.default_rng([steps_seed, i, 0 if side == "right" else 1])
             gtype = choose_grasp_type(region.kind, region.radius, rng)
             forward = Rotation.from_euler("z", -yaw).apply([0.0, 1.0, 0.0])
+            offset = pair_offset(region, side, mesh.vertices) if pair else None
             grasp = synth.synthesize(
-                mesh, sdf, region, side, local_from, gtype, forward=forward, seed=steps_seed + k
-            )
+                mesh, sdf, region, side, local_from, gtype, forward=forward, seed=steps_seed + k,
+                offset=offset,
+            )  # fmt: skip
             if grasp.max_penetration <= 0.003 and grasp.fingers_in_contact >= 2:
                 grasps.append((grasp, yaw))
         if not grasps:  # keep the best effort rather than no grasp at all
@@ -336,8 +364,8 @@ def _choose_two_hand_grasps(
 ) -> tuple[dict[str, GraspResult], float | None, SequenceSpec]:
     """A right and a left grasp that are not inside each other, drawn at random among the pairs
     that agree on the object's yaw and clear ``config.two_hand_clearance_m``. Without such a
-    pair an object that can be held one-handed is held by the right hand alone (the spec says
-    so, so the texts do too); an always-two-handed object takes the least deep pair."""
+    pair the object is held by the right hand alone (the spec says so, so the texts do too),
+    even one that is normally held with two: hands inside each other are worse data."""
     from dataclasses import replace
 
     tol = float(config.two_hand_clearance_m or 0.0)
@@ -350,12 +378,10 @@ def _choose_two_hand_grasps(
         for left, _ in _grasp_options(spec, grasps, "left", yaw):
             pairs.append((two_hand_penetration(kin, right, left), right, left, yaw))
     clean = [p for p in pairs if p[0] <= tol]
-    if not clean and not obj.two_handed:
+    if not clean:  # one hand rather than teaching hands inside each other
         spec = replace(spec, active_hands="right")
         right, yaw = _grasp_options(spec, grasps, "right", None)[0]
         return {"right": right}, yaw, spec
-    if not clean:
-        clean = [min(pairs, key=lambda p: p[0])]
     _, right, left, yaw = clean[int(rng.integers(len(clean)))]
     return {"right": right, "left": left}, yaw, spec
 

@@ -255,11 +255,15 @@ class GraspSynthesizer:
         side: str,
         hand_from: np.ndarray,
         forward: np.ndarray,
+        offset: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(rotation matrix (3,3), transl (3,), approach (3,)) for the region, in object frame."""
+        """(rotation matrix (3,3), transl (3,), approach (3,)) for the region, in object frame;
+        ``offset`` moves the grasp's centre off the region's (the two hands of a pair)."""
         up = np.array([0.0, 0.0, 1.0])
         axis = _unit(np.asarray(region.axis, float))
         center = np.asarray(region.center, float)
+        if offset is not None:
+            center = center + np.asarray(offset, float)
         approach = _unit(center - hand_from)
         if region.kind in WRAP_KINDS:
             normal = _project_perp(approach - 0.8 * up * (abs(axis[2]) < 0.7), axis)
@@ -307,13 +311,15 @@ class GraspSynthesizer:
         seed: int = 0,
         max_penetration: float = 0.002,
         contact_tol: float = CONTACT_DISTANCE_M,
+        offset: np.ndarray | None = None,
     ) -> GraspResult:
-        """Optimise a grasp of ``region`` by ``side`` coming from ``hand_from`` (object frame)."""
+        """Optimise a grasp of ``region`` by ``side`` coming from ``hand_from`` (object frame),
+        centred ``offset`` (m, object frame) away from the region's centre when given."""
         gtype = GRASP_TYPES[grasp_type]
         forward = np.array([0.0, 1.0, 0.0]) if forward is None else _unit(np.asarray(forward))
         gen = torch.Generator().manual_seed(seed)
         dtype = torch.float32
-        rot0, transl0, approach = self.initial_pose(region, gtype, side, hand_from, forward)
+        rot0, transl0, approach = self.initial_pose(region, gtype, side, hand_from, forward, offset)
         b = self.candidates
         open_full = torch.as_tensor(self.library(gtype.open_pose, side), dtype=dtype)
         closed_full = torch.as_tensor(self.library(gtype.closed_pose, side), dtype=dtype)
