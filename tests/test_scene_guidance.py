@@ -310,3 +310,88 @@ def test_the_renderer_draws_the_scene_parts_with_the_table():
     assert SCENE_RGB in colours
     assert SCENE_RGB not in [m[2] for m in frame_meshes(frames, 0, table=False)]
     assert build_scene(replace(seq, metadata={})).scene_parts is None
+
+
+def _grasp_prefix(ctx, hand_z: float):
+    """A grasp-stage output whose right hand holds the object from behind (-y), its lowest
+    vertex ``hand_z`` metres above the object's base, the left hand far away."""
+    from hoisynth.scene.guidance import posed_hand_vertices
+
+    sl = ctx.features.slices()
+    pre = torch.zeros(ctx.num_samples, ctx.grasp_frames, ctx.features.dim)
+    for s in ("right", "left"):
+        pre[..., sl[f"{s}.rot6d"]] = torch.tensor([1.0, 0, 0, 0, 1, 0])
+    pre[..., sl["object.rot6d"]] = torch.tensor([1.0, 0, 0, 0, 1, 0])
+    pre[..., sl["left.transl"]] = torch.tensor([-0.4, -0.3, 0.1])
+    pre[..., sl["right.transl"]] = torch.tensor([0.0, -0.09, 0.0])
+    v = posed_hand_vertices(ctx.hand_model, pre[0, -1:], sl, "right", ctx.object_position)
+    pre[..., sl["right.transl"]] += torch.tensor([0.0, 0.0, hand_z - float(v[..., 2].min())])
+    return pre
+
+
+def test_posed_hand_vertices_are_the_hand_models_own():
+    from hoisynth.hands import create
+    from hoisynth.scene.guidance import posed_hand_vertices
+
+    feats = FeatureConfig()
+    sl = feats.slices()
+    raw = torch.randn(3, feats.dim, generator=torch.Generator().manual_seed(0)) * 0.3
+    origin = np.array([0.1, 0.2, 0.0])
+    for hm in (_hand_model(), create("openhand", flat_hand_mean=True)):
+        for side in ("right", "left"):
+            got = posed_hand_vertices(hm, raw, sl, side, origin, every=5)
+            # the sequence path: the PCA pose decoded, the stored pose encoded, forward
+            coeffs = raw[:, sl[f"{side}.pose"]].double()
+            stored = coeffs @ torch.as_tensor(hm.model_data(side).pca_components[:24]).double()
+            if not hm.flat_hand_mean:
+                stored = stored + torch.as_tensor(hm.model_data(side).pca_mean).double()
+                stored = hm.encode_hand_pose(stored.to(hm.dtype), side)
+            from hoisynth.geometry.rotations import rotation_6d_to_axis_angle
+
+            want = hm.forward(
+                rotation_6d_to_axis_angle(raw[:, sl[f"{side}.rot6d"]]).to(hm.dtype),
+                stored.to(hm.dtype),
+                raw[:, sl[f"{side}.transl"]].to(hm.dtype) + torch.as_tensor(origin, dtype=hm.dtype),
+                side=side,
+            ).vertices[:, ::5]
+            torch.testing.assert_close(got, want.float(), atol=1e-5, rtol=0)
+
+
+def test_the_carry_is_planned_with_the_holding_hand_and_the_hand_goes_back_clear():
+    """A right hand that reaches 1 cm below the object's base at the grasp (as grasps on the
+    table do; the post-processing lifts it) is carried through the shelf board when the path is
+    planned for the object alone; planned with the hand (raised clear of the base), the hand
+    stays out of every part over the carry and on its way back after the release."""
+    from hoisynth.generative.flow import FlowConfig, FlowMatching
+    from hoisynth.generative.sampling import sample
+    from hoisynth.scene.guidance import posed_hand_vertices
+
+    scene = _scene()
+    base = replace(_context(frames=30, grasp_frames=5, num=1), text=(
+        "The person picks up the cup with their right hand and puts it on the top shelf."))  # fmt: skip
+    ctx = replace(base, prefix=_grasp_prefix(base, -0.01))
+    sl = ctx.features.slices()
+
+    def net(x, t, cond):  # x prediction: always the zero motion
+        return torch.zeros_like(x)
+
+    def deepest(hand_geometry: bool):
+        cfg = SceneGuidanceConfig(terms=("goal_path",), hand_geometry=hand_geometry)
+        guide = SceneGuidance(scene, ctx.text, cfg)
+        callback = guide.sampling_callback(ctx)
+        shape = (1, ctx.window, ctx.features.dim)
+        x = sample(FlowMatching(FlowConfig(prediction="x")), net, shape, None, sampler="euler",
+                   steps=2, generator=torch.Generator().manual_seed(0), callback=callback)  # fmt: skip
+        raw = ctx.stage.denormalize(x)[0]
+        a = ctx.grasp_frames - 1
+        v = posed_hand_vertices(ctx.hand_model, raw[a:], sl, "right", ctx.object_position)
+        obj = raw[:, sl["object.position"]] + torch.as_tensor(ctx.object_position).float()
+        assert scene.goal("top_shelf").contains(obj[-1].numpy(), tol=1e-5)
+        d = scene.sdf(v.double().numpy(), exclude=("table",)).min(axis=1)
+        return d, guide.describe()["plan"]
+
+    d, plan = deepest(True)
+    assert plan["cleared_by"] == "object and hands" and plan["hands_back"]["right"] is not None
+    assert d.min() > 0.0, d.min()  # out of every part, the carry and the way back
+    d_object_only, plan = deepest(False)
+    assert plan["cleared_by"] == "object" and d_object_only.min() < -0.005  # into the board

@@ -153,3 +153,35 @@ def test_dataset_report_recomputes_scene_metrics_from_the_files(tmp_path):
         rep["object_scene_collision_rate"] == 0.5 and rep["object_obstacle_collision_rate"] == 0.5
     )
     assert rep["object_scene_worst_depth_mm"] == pytest.approx(30.0, abs=1e-3)
+
+
+def test_the_move_aware_reading_counts_top1_and_forward_over_the_known_labels():
+    from hoisynth.eval.motion_text import MotionTextFeatures
+    from hoisynth.scene.evaluate import evaluator_accuracy
+
+    classes = ["lift_place", "move", "pour"]
+
+    class Evaluator:  # the outputs of a motion-text evaluator for the motions it is given
+        def __init__(self):
+            self.classes = classes
+
+        def embed(self, seqs):
+            logits = np.eye(3, dtype=np.float32)[[classes.index(s[0]) for s in seqs]]
+            forward = np.array([s[1] for s in seqs], np.float32)
+            n = len(seqs)
+            return MotionTextFeatures(np.zeros((n, 2)), np.zeros((n, 2)), logits, forward)
+
+        def class_indices(self, actions):
+            return np.array([classes.index(a) for a in actions])
+
+    # a motion is (the class it reads as, its forward probability)
+    rows = {
+        "ground truth": [("move", 0.9), ("lift_place", 0.9), ("move", 0.2), ("pour", 1.0)],
+        "model": [("move", 0.9), ("move", 0.9), ("lift_place", 0.9), ("move", 1.0)],
+    }
+    actions = ["move", "move", "move", "handover"]  # the last is no class of it: left out
+    got = evaluator_accuracy(rows, actions, Evaluator())
+    assert got["ground truth"] == (pytest.approx(2 / 3), pytest.approx(1 / 3))
+    assert got["model"] == (pytest.approx(2 / 3), pytest.approx(2 / 3))
+    nan = evaluator_accuracy({"m": [("move", 1.0)]}, ["handover"], Evaluator())["m"]
+    assert all(v != v for v in nan)

@@ -370,7 +370,9 @@ class HOIPipeline:
         cond_f = self.condition(text, mesh, num_samples, f_win, self.full, encoded)
         cond_f.frame_mask[:, n:] = False
         callback = join.callback(values, known, n_g)
-        guide = self._guide_callback(cfg, text, mesh, n_g, n, f_win, num_samples, seed)
+        guide = self._guide_callback(
+            cfg, text, mesh, n_g, n, f_win, num_samples, seed, prefix[:, :n_g]
+        )
         if guide is not None:  # scene guidance after the join (it sees the prefix in place)
             callback = gs.compose(callback, guide)
         full_raw = self._sample_stage(
@@ -391,8 +393,10 @@ class HOIPipeline:
         window: int,
         num: int,
         seed: int,
+        prefix: torch.Tensor | None = None,
     ) -> gs.StepCallback | None:
-        """The scene guide's callback of the interaction stage (None without a guide)."""
+        """The scene guide's callback of the interaction stage (None without a guide);
+        ``prefix``: the grasping stage's output (de-normalised, the interaction columns)."""
         if cfg.scene_guidance is None:
             return None
         from hoisynth.pipeline.scene_hooks import GuideContext
@@ -400,7 +404,7 @@ class HOIPipeline:
         ctx = GuideContext(
             text=text, features=self.codec.config, stage=self.full, grasp_frames=n_g, frames=n,
             window=window, num_samples=num, object_position=self.object_position.copy(),
-            mesh=mesh, fps=self.fps, hand_model=self.hand_model, seed=int(seed),
+            mesh=mesh, fps=self.fps, hand_model=self.hand_model, seed=int(seed), prefix=prefix,
         )  # fmt: skip
         return cfg.scene_guidance.sampling_callback(ctx)
 

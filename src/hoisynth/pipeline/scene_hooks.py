@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
+import torch
 
 if TYPE_CHECKING:
     from hoisynth.data.features import FeatureConfig
@@ -53,6 +54,9 @@ class GuideContext:
         fps: frame rate.
         hand_model: the pipeline's hand model.
         seed: the generation's seed (a guide's own random choices use it).
+        prefix: (B, grasp_frames, D) the grasping stage's output in the interaction stage's
+            columns, de-normalised (the hands' poses up to the grasp; the object columns are
+            the object at rest), or None (a single-stage model has no grasp before sampling).
     """
 
     text: str
@@ -67,6 +71,7 @@ class GuideContext:
     fps: float
     hand_model: HandModel
     seed: int = 0
+    prefix: torch.Tensor | None = None
 
 
 @runtime_checkable

@@ -16,7 +16,13 @@ guidance (:mod:`hoisynth.scene.guidance`: the same weights, the scene used at sa
 the same folder without ``@`` is the same model without the scene. Every row also gets ``ar``:
 the share of motions the shipped action recognizer reads as the sequence's action (a goal
 placement, ``move``, counts as ``lift_place``: the recognizer was trained before ``move``
-existed, and a goal placement is a lift, carry and put-down).
+existed, and a goal placement is a lift, carry and put-down). That reading is unfair to goal
+placements (it reads the ground truth's own as ``lift_place`` a quarter of the time), so every
+row also gets the move-aware reading of the shipped motion-text evaluator
+(:mod:`hoisynth.eval.motion_text`, 10 classes, ``move`` among them) with the labels the
+scene texts carry: ``ar_mt`` (its action head's top-1 is the sequence's action) and
+``ar_mt_dir`` (that, and its direction head reads the motion forward, as the benchmark's
+AR dir).
 """
 
 from __future__ import annotations
@@ -138,12 +144,41 @@ def evaluate_scene_generation(
                 )
             )
     ar = recognizer_accuracy(generated, actions)
+    ar_mt = evaluator_accuracy(generated, actions)
     out = {}
     for name, r in rows.items():
         summary = summarize(r)
         summary["goal_sequences"] = float(sum("goal_success" in x for x in r))
         summary["ar"] = ar[name]
+        summary["ar_mt"], summary["ar_mt_dir"] = ar_mt[name]
         out[name] = summary
+    return out
+
+
+def evaluator_accuracy(
+    generated: dict[str, list[Any]], actions: list[str], evaluator: Any = None
+) -> dict[str, tuple[float, float]]:
+    """``{row: (AR, AR dir)}`` of the motion-text evaluator (default: the shipped one, whose
+    classes include ``move``) with the actions as labelled: the share of each row's motions
+    whose top-1 action is the label, and of those that also read forward; over the motions
+    whose action is one of its classes (NaN for a row with none)."""
+    import numpy as np
+
+    from hoisynth.eval.motion_text import DEFAULT_EVALUATOR, load_evaluator
+    from hoisynth.eval.retrieval import direction_aware_accuracy
+
+    ev = evaluator or load_evaluator(DEFAULT_EVALUATOR)
+    known = [i for i, a in enumerate(actions) if a in ev.classes]
+    out = {}
+    for name, seqs in generated.items():
+        if not seqs or not known:
+            out[name] = (float("nan"), float("nan"))
+            continue
+        feats = ev.embed([seqs[i] for i in known])
+        labels = ev.class_indices([actions[i] for i in known])
+        logits = np.asarray(feats.action_logits)
+        top1 = float(np.mean(logits.argmax(1) == labels))
+        out[name] = (top1, direction_aware_accuracy(logits, feats.forward_prob, labels))
     return out
 
 
@@ -181,7 +216,9 @@ COLUMNS = (
     ("object depth mean / worst (mm)", ("object_scene_max_depth_mm", "object_scene_worst_depth_mm"), "{:.1f} / {:.1f}"),
     ("goal success", "goal_success_rate", "{:.0%}"),
     ("goal distance (m)", "goal_distance_m", "{:.3f}"),
-    ("AR", "ar", "{:.2f}"),
+    ("AR (recognizer, move read as lift_place)", "ar", "{:.2f}"),
+    ("AR (evaluator, move)", "ar_mt", "{:.2f}"),
+    ("AR dir (evaluator)", "ar_mt_dir", "{:.2f}"),
 )  # fmt: skip
 
 
