@@ -17,15 +17,18 @@ from typer.testing import CliRunner
 from hoisynth import hands
 from hoisynth.cli import app
 from hoisynth.hands.openhand import openhand_pose
+from hoisynth.reconstruct.fit import PALM_KEYPOINTS, kabsch
 from hoisynth.reconstruct.video import (
     Camera,
     Landmarks,
     VideoError,
     fix_sides,
     hand_size_of,
+    landmark_palm_offsets,
     lift_landmarks,
     load_video_recording,
     look_at,
+    model_hand_size,
     rest_keypoints,
 )
 from hoisynth.viz.render import RenderError, render_with_camera
@@ -162,6 +165,39 @@ def test_lift_recovers_metric_keypoints_from_exact_landmarks(hand: HandModel) ->
     e = {s: np.linalg.norm(lift_landmarks(noisy, cam, size, smooth=s)[0]["right"].keypoints - gt,
                            axis=-1).mean() for s in (1, 5)}  # fmt: skip
     assert e[5] < e[1] < 0.03, e
+
+
+def test_palm_landmark_offsets_are_undone_by_the_lift(hand: HandModel) -> None:
+    """Image landmarks of the palm that sit off the model's joints (as MediaPipe's do on
+    rendered OpenHand hands: the wrist toward the fingers, the palm smaller): posed with the
+    offsets, the lifted palm is the model's, exactly; without them it is too far."""
+    cam = _camera()
+    gt = _gt_hand(hand)
+    size = float(hand_size_of(gt).mean())
+    rest = rest_keypoints(hand, "right", size)
+    off = landmark_palm_offsets(hand, "right", size)
+    assert off.shape == (6, 3) and 0.004 < np.abs(off).max() < 0.01
+    # mirrored for the left hand, scaled with the hand, zeros for a model not measured
+    np.testing.assert_allclose(landmark_palm_offsets(hand, "left", size), off * [-1, 1, 1])
+    np.testing.assert_allclose(landmark_palm_offsets(hand, "right", 2 * size), 2 * off)
+    assert size == pytest.approx(model_hand_size(hand), rel=1e-3)
+    other = type("Other", (), {"name": "mano"})()
+    assert not landmark_palm_offsets(other, "right").any()  # type: ignore[arg-type]
+    ids = list(PALM_KEYPOINTS)
+    lm = _synthetic_landmarks(cam, gt, offset_deg=10.0, size=size)
+    marked = gt.copy()
+    for t in range(len(gt)):  # the offsets turned with the hand
+        r = kabsch(rest[ids] - rest[ids].mean(0), gt[t, ids] - gt[t, ids].mean(0))
+        marked[t, ids] = gt[t, ids] + off @ r.T
+    lm.image["right"][:, ids] = cam.project(marked)[:, ids]
+    palm = {"right": rest}
+    err = {}
+    for name, po in (("with", {"right": off}), ("without", None)):
+        kp = lift_landmarks(lm, cam, size, smooth=1, palm=palm, palm_offsets=po)[0]["right"]
+        q, g = cam.to_camera(kp.keypoints[:, ids]), cam.to_camera(gt[:, ids])
+        err[name] = (np.abs(q - g).max(), (q[..., 2] - g[..., 2]).mean())
+    assert err["with"][0] < 1e-3, err
+    assert err["without"][1] > 0.005, err  # the smaller-looking palm is put too far away
 
 
 def test_missing_frames_sides_and_stray_detections(hand: HandModel) -> None:

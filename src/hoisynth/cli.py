@@ -320,7 +320,7 @@ def bench_reconstruct(
         Path | None, typer.Option(help="--video: keep/reuse the landmarks in this folder.")
     ] = None,
     fit_cache: Annotated[
-        Path | None, typer.Option(help="Keep/reuse the hand fits in this folder (tracks).")
+        Path | None, typer.Option(help="Keep/reuse the hand fits in this folder (tracks, video).")
     ] = None,
 ) -> None:
     """Reconstruct noisy tracks (or rendered videos) of ground-truth sequences against truth."""
@@ -349,7 +349,8 @@ def bench_reconstruct(
         if not seqs:
             raise HoisynthError(f"--data {data} holds no single-hand sequences; run hoisynth "
                                 "data synth first")  # fmt: skip
-        rows = run_video_benchmark(seqs, config, landmarks_cache=landmarks_cache)
+        rows = run_video_benchmark(seqs, config, landmarks_cache=landmarks_cache,
+                                   fit_cache=fit_cache)  # fmt: skip
         typer.echo(format_video_table(rows))
         return
     seqs = load_sequences(data, num)

@@ -403,6 +403,7 @@ def lift_landmarks(
     smooth: int = 5,
     rotation: str = "pnp",
     palm: dict[str, np.ndarray] | None = None,
+    palm_offsets: dict[str, np.ndarray] | None = None,
 ) -> tuple[dict[str, HandKeypoints], dict[str, str]]:
     """Metric 3D world keypoints from image + world landmarks and the camera (module docstring).
 
@@ -422,6 +423,10 @@ def lift_landmarks(
             the lifted fingers attached to it (:func:`attach_fingers`); not the world
             landmarks' shape, whose PnP depth is 3-15 % too far and whose wrist sits 2-7 cm
             off the model's on rendered hands. None: from the world landmarks.
+        palm_offsets: side -> (6, 3) where the landmarker's six palm landmarks sit relative
+            to the model's palm keypoints, in the frame of ``palm`` (:func:`landmark_palm_offsets`):
+            the PnP poses the model's palm moved by them (what the landmarks mark), and the
+            output keeps the model's own joints. None: no offsets.
 
     Returns:
         side -> :class:`HandKeypoints` (hoisynth's 21; MediaPipe's order is the same), and
@@ -448,8 +453,10 @@ def lift_landmarks(
         k = camera.intrinsics
         template = None
         if palm is not None:
-            template = palm[side][list(PALM_KEYPOINTS)]
-            template = template - template.mean(0)
+            joints = palm[side][list(PALM_KEYPOINTS)]
+            marks = joints + (0.0 if palm_offsets is None else palm_offsets[side])
+            centre = marks.mean(0)
+            template, joints = marks - centre, joints - centre
         for t in idx:
             pts = scale * (wl[t] - wl[t].mean(0))
             if rotation == "pnp":
@@ -459,9 +466,9 @@ def lift_landmarks(
                 local[t], tau[t] = pts, solve_translation(pts, uv[t], k)
             if template is not None:  # the model's rigid palm, posed on its image landmarks
                 p = local[t][list(PALM_KEYPOINTS)]
-                turned = template @ kabsch(template, p - p.mean(0)).T
-                r_palm, tau[t] = solve_pose(turned, uv[t][list(PALM_KEYPOINTS)], k)
-                local[t] = attach_fingers(local[t] - p.mean(0), turned @ r_palm.T)
+                r0 = kabsch(template, p - p.mean(0))
+                r_palm, tau[t] = solve_pose(template @ r0.T, uv[t][list(PALM_KEYPOINTS)], k)
+                local[t] = attach_fingers(local[t] - p.mean(0), joints @ (r_palm @ r0).T)
         if smooth > 1:  # the running median over the found frames (depth is noisy per frame)
             tau[idx] = median_filter(tau[idx], size=(smooth, 1), mode="nearest")
         world = camera.to_world(local + tau[:, None])
@@ -591,6 +598,34 @@ def find_recordings(folder: str | os.PathLike[str]) -> list[Path]:
     return found
 
 
+#: Where MediaPipe's six palm image landmarks (wrist, thumb base, four finger bases) sit
+#: relative to OpenHand's joints, in the right hand's rest frame (x: wrist to fingers, y: out of
+#: the back of the hand, z: toward the thumb; metres at OpenHand's size; the left hand's are
+#: mirrored in x). Measured on 7 rendered OpenHand sequences (docs/reconstruction.md, session 9:
+#: least squares of the landmarks' pixel offsets from the true joints' projections over 1,077
+#: frames): the wrist 5 mm toward the fingers, the thumb base 7 mm off the palm, the index and
+#: middle bases 2-4 mm toward the wrist, so the landmarks' palm looks 3-10 % smaller than the
+#: model's and a PnP on the model's own palm puts the hand 1-6 cm too far.
+MEDIAPIPE_PALM_OFFSETS: dict[str, np.ndarray] = {
+    "openhand": np.array([
+        [0.0050, 0.0038, -0.0032], [0.0043, 0.0071, 0.0053], [-0.0004, 0.0005, -0.0044],
+        [-0.0040, -0.0021, -0.0020], [-0.0024, -0.0049, -0.0004], [0.0008, -0.0032, 0.0019],
+    ]),
+}  # fmt: skip
+
+
+def landmark_palm_offsets(
+    hand: HandModel, side: str = "right", size: float | None = None
+) -> np.ndarray:
+    """(6, 3) :data:`MEDIAPIPE_PALM_OFFSETS` of ``hand``'s model for ``side`` (mirrored for the
+    left hand), scaled to total bone length ``size``; zeros for a model not measured."""
+    off = MEDIAPIPE_PALM_OFFSETS.get(getattr(hand, "name", ""))
+    if off is None:
+        return np.zeros((len(PALM_KEYPOINTS), 3))
+    off = off * np.array([-1.0, 1.0, 1.0]) if side == "left" else off.copy()
+    return off if size is None else off * (size / model_hand_size(hand, "right"))
+
+
 def rest_keypoints(hand: HandModel, side: str = "right", size: float | None = None) -> np.ndarray:
     """(21, 3) the hand model's flat-hand keypoints (scale 1), scaled to total bone length
     ``size`` when given."""
@@ -620,6 +655,8 @@ def recording_tracks(
     ``lift``: more keyword arguments of :func:`lift_landmarks`."""
     size = hand_size or rec.hand_size or model_hand_size(hand)
     palm = {s: rest_keypoints(hand, s, size) for s in SIDES}
+    offsets = {s: landmark_palm_offsets(hand, s, size) for s in SIDES}
+    lift.setdefault("palm_offsets", offsets)
     hands, dropped = lift_landmarks(landmarks, rec.camera, size, palm=palm, **lift)
     if not hands:
         found = {s: f"{(landmarks.score[s] > 0).mean():.0%}" for s in SIDES}

@@ -134,12 +134,18 @@ def single_hand_sequences(sequences: list[HOISequence]) -> list[HOISequence]:
 
 def run_video_benchmark(
     sequences: list[HOISequence], config: ReconstructConfig | None = None,
-    landmarks_cache: str | Path | None = None,
+    landmarks_cache: str | Path | None = None, fit_cache: str | Path | None = None,
+    palm_offsets: bool = True,
 ) -> list[VideoBenchRow]:  # fmt: skip
     """Render, detect, lift and reconstruct every single-hand sequence (module docstring).
 
     ``landmarks_cache``: a folder where each sequence's landmarks are kept (``<name>.npz``)
     and read back on a later run (re-measures the back end without the landmarker).
+    ``fit_cache``: a folder where the hand fits are kept and reused while the lifted
+    keypoints and the fit settings are the same (:func:`~hoisynth.reconstruct.bench.cached_fits`).
+    ``palm_offsets``: lift with the landmarker's palm offsets
+    (:func:`~hoisynth.reconstruct.video.landmark_palm_offsets`; False: the model's own palm,
+    as before session 9).
     """
     from tqdm import tqdm
 
@@ -150,6 +156,7 @@ def run_video_benchmark(
     from hoisynth.reconstruct.video import (
         detect_landmarks,
         fix_sides,
+        landmark_palm_offsets,
         lift_landmarks,
         model_hand_size,
         rest_keypoints,
@@ -175,7 +182,8 @@ def run_video_benchmark(
         err2d = np.linalg.norm(lm.image[side][found] - cam.project(gt)[found], axis=-1)
         size = model_hand_size(hand, side)
         palm = {side: rest_keypoints(hand, side, size)}
-        hands_kp, _ = lift_landmarks(lm, cam, size, palm=palm)
+        offsets = {side: landmark_palm_offsets(hand, side, size)} if palm_offsets else None
+        hands_kp, _ = lift_landmarks(lm, cam, size, palm=palm, palm_offsets=offsets)
         row = dict(name=name, side=side, frames=seq.num_frames, found=float(found.mean()),
                    error_2d_px=float(np.median(err2d)) if err2d.size else np.nan,
                    ms_per_frame=lm.seconds_per_frame * 1000)  # fmt: skip
@@ -194,7 +202,12 @@ def run_video_benchmark(
             object_name=seq.object_name, name=name,
         )  # fmt: skip
         mesh = ObjectMesh(np.asarray(seq.object_vertices, np.float64), seq.object_faces)
-        rec = reconstruct(tracks, mesh, hand, config)
+        fits = None
+        if fit_cache is not None:
+            from hoisynth.reconstruct.bench import cached_fits
+
+            fits = cached_fits(Path(fit_cache) / f"{i:03d}.npz", tracks, hand, config.fit)
+        rec = reconstruct(tracks, mesh, hand, config, fits=fits)
         fj = rec.fits[side].joints if side in rec.fits else np.full_like(gt, np.nan)
         # observed frames and the frames the fit filled in (the hand not found) apart
         filled = rec.fits[side].filled if side in rec.fits else ~found
