@@ -124,3 +124,36 @@ def test_pair_grasps_survive_a_save_and_load(tmp_path) -> None:
     assert [g.grasp_type for g, _ in back.by_side["right"]] == ["power"]
     assert [g.grasp_type for g, _ in back.pairs["right"]] == ["disc"]
     np.testing.assert_allclose(back.by_side["left"][0][0].transl, [0.1, 0.0, 0.0])
+
+
+def test_tracks_penetration_over_frames(kin) -> None:
+    from hoisynth.data.sequence import HandTrack
+    from hoisynth.data.synth.generate import _tracks_penetration
+
+    def track(x: float) -> HandTrack:
+        transl = np.zeros((3, 3), np.float32)
+        transl[1, 0] = x  # only the middle frame differs
+        return HandTrack(np.zeros((3, 3), np.float32), np.zeros((3, 45), np.float32), transl)
+
+    assert _tracks_penetration(kin, {"right": track(0.5), "left": track(0.0)}) > 0.005
+    assert _tracks_penetration(kin, {"right": track(0.5), "left": track(0.5)}) > 0.005
+    far = {"right": track(0.0), "left": track(0.0)}
+    far["left"].transl[:, 0] += 0.6
+    assert _tracks_penetration(kin, far) == 0.0
+
+
+def test_hands_that_meet_on_the_way_give_a_one_hand_sequence(kin, monkeypatch) -> None:
+    from hoisynth.data.objects import builtin_object
+    from hoisynth.data.synth import generate
+
+    obj = builtin_object("can_large")
+    right, left = _grasp("right"), _grasp("left", (0.5, 0.0, 0.0))
+    og = ObjectGrasps("can_large", {"right": [(right, 0.0)], "left": [(left, 0.0)]})
+    config = SynthConfig(texts_per_level=1)
+    spec = SequenceSpec(0, "train", "can_large", "lift_place", "both", 5)
+    monkeypatch.setattr(generate, "_tracks_penetration", lambda kin, hands: 0.0)
+    assert generate.compose_sequence(spec, obj, og, kin, config).labels["active_hands"] == "both"
+    monkeypatch.setattr(generate, "_tracks_penetration", lambda kin, hands: 0.01)
+    seq = generate.compose_sequence(spec, obj, og, kin, config)
+    assert seq.labels["active_hands"] == "right"
+    assert not any("both" in t or "two" in t for lvl in seq.texts.values() for t in lvl)

@@ -541,14 +541,24 @@ def bench_generate(
     threads: Annotated[
         int | None, typer.Option(min=1, help="CPU threads (default: as `generate` chooses).")
     ] = None,
+    scene: Annotated[
+        Path | None,
+        typer.Option(
+            help="Scene file: time `generate --scene` (scene guidance; the prompt "
+            "names one of its goals)."
+        ),
+    ] = None,
 ) -> None:
-    """End-to-end time of one sequence: imports, model and text-encoder load, then generation."""
+    """End-to-end time of one sequence: imports, model and text-encoder load, then generation,
+    with the first sequence's time per phase (sampling, refinement, contact track, ...) in wall
+    and CPU seconds."""
     import json
     import time
 
     from hoisynth.threads import set_threads
 
     if processes > 0:
+        import resource
         import statistics
         import subprocess
         import sys
@@ -557,27 +567,38 @@ def bench_generate(
                "--repeats", "0", "--text", text, "--object", object_, "--checkpoint", checkpoint]  # fmt: skip
         cmd += (["--steps", str(steps)] if steps else []) + (["--no-refine"] if no_refine else [])
         cmd += ["--threads", str(threads)] if threads else []
+        cmd += ["--scene", str(scene)] if scene is not None else []
         runs = []
         for _ in range(processes):
             start = time.perf_counter()
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
             done = subprocess.run(cmd, capture_output=True, text=True)
             wall = time.perf_counter() - start
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
             if done.returncode != 0:
                 raise HoisynthError(f"a timed process failed: {done.stderr.strip()[-300:]}")
-            runs.append({**json.loads(done.stdout.strip().splitlines()[-1]), "process_s": wall})
+            runs.append({**json.loads(done.stdout.strip().splitlines()[-1]), "process_s": wall,
+                         "process_cpu_s": cpu})  # fmt: skip
         labels = {"load_s": "imports + model load", "first_sequence_s": "first sequence",
                   "end_to_end_s": "end to end (imports, load, first sequence)",
-                  "process_s": "whole process (interpreter start to exit)"}  # fmt: skip
+                  "end_to_end_cpu_s": "end to end, CPU (user + sys, all threads)",
+                  "process_s": "whole process (interpreter start to exit)",
+                  "process_cpu_s": "whole process, CPU (user + sys)"}  # fmt: skip
         for key, label in labels.items():
             vals = [r[key] for r in runs]
             typer.echo(f"{label}: median {statistics.median(vals):.3f} s "
                        f"(min {min(vals):.3f}, max {max(vals):.3f}) over {processes} processes")  # fmt: skip
+        typer.echo("first sequence per phase, median over the processes:")
+        typer.echo(_median_phases([r["phases"] for r in runs]))
         fast = runs[-1]
         typer.echo(f"shipped mesh/SDF/BPS used: {fast['shipped_mesh']}/{fast['shipped_sdf']}/"
                    f"{fast['shipped_bps']}; mesh libraries imported: "
-                   f"{', '.join(fast['mesh_libraries']) or 'none'}")  # fmt: skip
+                   f"{', '.join(fast['mesh_libraries']) or 'none'}; threads {fast['threads']}; "
+                   f"load average {_load_average()}")  # fmt: skip
         return
     t0 = time.perf_counter()  # before torch is imported (set_threads imports it)
+    c0 = time.process_time()
     num_threads = set_threads(threads)
     from hoisynth.pipeline import HOIPipeline
 
@@ -586,10 +607,15 @@ def bench_generate(
     pipe.text_encoder  # noqa: B018 - load it now, to time it
     t2 = time.perf_counter()
     from hoisynth.pipeline import GenerationConfig
+    from hoisynth.pipeline.phases import phase_times
 
     config = GenerationConfig(steps=steps, refine_contacts=not no_refine)
-    pipe.generate(text, object_, 1, 0, config)
+    if scene is not None:  # as `generate --scene` does it (scene guidance with these weights)
+        config = _bench_scene_config(config, scene, checkpoint, text)
+    with phase_times() as phases:
+        pipe.generate(text, object_, 1, 0, config)
     t3 = time.perf_counter()
+    c3 = time.process_time()
     times = []
     for k in range(repeats):
         s = time.perf_counter()
@@ -597,20 +623,62 @@ def bench_generate(
         times.append(time.perf_counter() - s)
     fast = {**_fast_path(pipe, object_), "threads": num_threads}
     if json_out:
-        figures = {"load_s": t2 - t0, "first_sequence_s": t3 - t2, "end_to_end_s": t3 - t0}
+        figures = {"load_s": t2 - t0, "first_sequence_s": t3 - t2, "end_to_end_s": t3 - t0,
+                   "end_to_end_cpu_s": c3 - c0}  # fmt: skip
         if times:
             figures["next_sequence_s"] = sorted(times)[len(times) // 2]
-        typer.echo(json.dumps({**{k: round(v, 4) for k, v in figures.items()}, **fast}))
+        typer.echo(json.dumps({**{k: round(v, 4) for k, v in figures.items()}, **fast,
+                               "phases": phases.as_dict()}))  # fmt: skip
         return
     typer.echo(f"model load {t1 - t0:.3f} s, text encoder load {t2 - t1:.3f} s, "
-               f"first sequence {t3 - t2:.3f} s; end to end (load + first) {t3 - t0:.3f} s "
-               f"({num_threads} thread(s))")  # fmt: skip
+               f"first sequence {t3 - t2:.3f} s; end to end (load + first) {t3 - t0:.3f} s, "
+               f"{c3 - c0:.3f} s CPU ({num_threads} thread(s), load average "
+               f"{_load_average()})")  # fmt: skip
+    typer.echo("first sequence per phase:")
+    typer.echo(phases.format())
     yes = {True: "yes", False: "no"}
     typer.echo(f"shipped assets used: mesh {yes[fast['shipped_mesh']]}, SDF grid "
                f"{yes[fast['shipped_sdf']]}, BPS code {yes[fast['shipped_bps']]}; mesh libraries "
                f"imported: {', '.join(fast['mesh_libraries']) or 'none'}")  # fmt: skip
     if times:
         typer.echo(f"next sequences: median {sorted(times)[len(times) // 2]:.3f} s over {repeats}")
+
+
+def _bench_scene_config(config: Any, scene: Path, checkpoint: str, text: str) -> Any:
+    """``config`` with the scene guidance `generate --scene` runs for this model and prompt."""
+    from dataclasses import replace
+
+    from hoisynth.scene.format import load_scene
+    from hoisynth.scene.generation import check_scene_generation
+    from hoisynth.scene.guidance import SceneGuidance
+
+    info, preset = check_scene_generation(scene, checkpoint, "auto", [text])
+    if info is not None or preset is None:
+        raise HoisynthError(
+            f"bench generate --scene times scene guidance; {checkpoint} is a scene model "
+            "(time it with `generate --scene` instead)"
+        )
+    return replace(config, scene_guidance=SceneGuidance(load_scene(scene), text, preset))
+
+
+def _load_average() -> str:
+    try:
+        return ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:
+        return "unknown"
+
+
+def _median_phases(runs: list[dict[str, dict[str, float]]]) -> str:
+    """Per phase the median wall and CPU seconds over processes (``--json``'s ``phases``)."""
+    import statistics
+
+    names = list(dict.fromkeys(n for r in runs for n in r))
+    lines = [f"{'phase':<20} {'wall s':>7} {'cpu s':>7}"]
+    for n in names:
+        wall = statistics.median(r.get(n, {}).get("wall_s", 0.0) for r in runs)
+        cpu = statistics.median(r.get(n, {}).get("cpu_s", 0.0) for r in runs)
+        lines.append(f"{n:<20} {wall:7.3f} {cpu:7.3f}")
+    return "\n".join(lines)
 
 
 def _fast_path(pipe: Any, object_: str) -> dict[str, Any]:
@@ -1594,6 +1662,14 @@ def data_synth(
             "--no-check-two-hands with --two-hand-min-size 0.1 --two-hand-share 0.2 is data v2.",
         ),
     ] = True,
+    check_two_hand_paths: Annotated[
+        bool,
+        typer.Option(
+            "--check-two-hand-paths/--no-check-two-hand-paths",
+            help="Also check every frame of a two-hand sequence (hands arriving or leaving "
+            "together), one hand when they meet; data v3 was made with --no-check-two-hand-paths.",
+        ),
+    ] = True,
 ) -> None:
     """Generate the synthetic HOI dataset (the embedded default training data)."""
     _check_output_folder(out)
@@ -1622,6 +1698,7 @@ def data_synth(
         two_hand_min_size_m=two_hand_min_size,
         two_hand_share=two_hand_share,
         two_hand_clearance_m=0.003 if check_two_hands else None,
+        two_hand_path_check=check_two_hand_paths,
     )
     composer = None
     if scenes:  # the scene layer sits above the data layer: passed in

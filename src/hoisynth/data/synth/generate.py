@@ -108,6 +108,9 @@ class SynthConfig:
     #: the pair of grasps is chosen to meet it, and a one-hand-optional object falls back to
     #: one hand when no pair does. None: no check (data v1-v2, which have stacked hands).
     two_hand_clearance_m: float | None = 0.003
+    #: also check every frame of a two-hand sequence (the hands arriving and leaving together),
+    #: falling back to one hand when they meet; data v3 (session 9) was made without it
+    two_hand_path_check: bool = True
 
 
 @dataclass
@@ -354,6 +357,26 @@ def two_hand_penetration(kin: HandKinematics, a: GraspResult, b: GraspResult) ->
     return float(max(depth_a[0], depth_b[0]))
 
 
+def _tracks_penetration(kin: HandKinematics, hands: dict[str, HandTrack]) -> float:
+    """How deep (m) the two hands of a sequence get in each other on any frame."""
+    from hoisynth.geometry.penetration import mesh_penetration_depth, vertex_normals
+
+    verts, normals = {}, {}
+    with torch.no_grad():
+        for side, track in hands.items():
+            out = kin.hand(
+                torch.as_tensor(track.global_orient, dtype=kin.hand.dtype),
+                torch.as_tensor(track.hand_pose, dtype=kin.hand.dtype),
+                torch.as_tensor(track.transl, dtype=kin.hand.dtype),
+                side=side,
+            )
+            verts[side] = out.vertices.double().numpy()
+            normals[side] = vertex_normals(verts[side], kin.hand.faces(side).numpy())
+    depth_r = mesh_penetration_depth(verts["right"], verts["left"], normals["left"])[0]
+    depth_l = mesh_penetration_depth(verts["left"], verts["right"], normals["right"])[0]
+    return float(max(depth_r.max(), depth_l.max()))
+
+
 def _choose_two_hand_grasps(
     spec: SequenceSpec,
     obj: ProceduralObject,
@@ -486,6 +509,17 @@ def compose_sequence(
             transl=transl.astype(np.float32),
         )
 
+    if (
+        spec.active_hands == "both"
+        and config.two_hand_clearance_m is not None
+        and config.two_hand_path_check
+        and _tracks_penetration(kin, hands) > config.two_hand_clearance_m
+    ):  # the hands meet on the way to or from the object: one hand instead
+        from dataclasses import replace
+
+        return compose_sequence(
+            replace(spec, active_hands="right"), obj, grasps, kin, config, planner
+        )
     grasp_frame = int(round(plan.grasp_time * fps))
     text_labels = TextLabels(
         object_name=obj.caption_name,
