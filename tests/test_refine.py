@@ -176,3 +176,28 @@ def test_named_holders_are_each_pulled_onto_the_object(tiny_dataset) -> None:
     )
     one = np.mean((nearest_only["right"] < 0.005) & (nearest_only["left"] < 0.005), where=both_near)
     assert both > 0.8 and one < 0.5, (both, one)
+
+
+def test_skipping_the_points_outside_the_grid_box_changes_nothing(held_sequence, monkeypatch):
+    """The refinement interpolates only the hand vertices inside its grid's box (the others are
+    farther than its reach); interpolating every one gives the very same motion."""
+    from hoisynth.geometry.sdf_grid import SDFGrid
+
+    hand = OpenHand()
+    mesh = ObjectMesh.from_trimesh(held_sequence.object_mesh_trimesh(), repair=False)
+    seq = _shift(held_sequence, 0.012)  # hovering: pulled in on the moved frames
+    fast = refine_contacts(seq, mesh, hand, grasp_frame=0)
+    calls = []
+
+    def everywhere(self, points, fill=float("inf")):
+        calls.append(1)
+        return self.query(points)
+
+    monkeypatch.setattr(SDFGrid, "query_in_box", everywhere)
+    slow = refine_contacts(seq, mesh, hand, grasp_frame=0)
+    assert calls  # the fast path was the one replaced
+    moved = max(np.abs(fast.hands[s].transl - seq.hands[s].transl).max() for s in fast.hands)
+    assert moved > 1e-3  # the refinement did act
+    for side in seq.present_sides:
+        assert np.array_equal(fast.hands[side].transl, slow.hands[side].transl)
+    assert np.array_equal(fast.object_transl, slow.object_transl)

@@ -170,3 +170,22 @@ def test_track_is_on_by_default_and_switchable():
     assert BenchmarkModel.parse("m=default,notrack").track is False
     raw = BenchmarkModel.parse("m=default,raw")
     assert raw.track is False and raw.refine is False
+
+
+def test_holds_on_the_grid_match_the_exact_distances_on_a_known_case(hand, box):
+    """The track's holds come from the object's SDF grid alone (no libigl import); on a hand
+    that rises out of a box (its top face: the grid's trilinear distance is exact on a plane)
+    they are the exact distances' holds, and so is the whole motion."""
+    t = 40
+    rise = np.tile(HAND_AT, (t, 1))
+    rise[:, 2] += np.concatenate([np.zeros(10), np.linspace(0.0, 0.25, t - 10)])
+    seq = sequence(box, np.tile(BOX_AT, (t, 1)), {"right": track(rise)}, "She lifts it.", 0)
+    grid = consistent_track(seq, box, hand, 0, "She lifts it.", config=TrackConfig(pull=False))
+    exact = consistent_track(
+        seq, box, hand, 0, "She lifts it.", config=TrackConfig(pull=False, exact_contacts=True)
+    )
+    holds = grid.metadata["contact_track"]["holds"]["right"]
+    assert holds == exact.metadata["contact_track"]["holds"]["right"]
+    assert holds and holds[0][0] == 0 and 10 < holds[0][1] < t - 1  # held, then let go
+    np.testing.assert_allclose(grid.hands["right"].transl, exact.hands["right"].transl, atol=1e-6)
+    np.testing.assert_allclose(grid.object_transl, exact.object_transl, atol=1e-6)

@@ -89,6 +89,22 @@ def test_outside_grid_adds_distance_to_box() -> None:
     assert torch.isfinite(grid.gradient(torch.from_numpy(p))).all()
 
 
+def test_query_in_box_gives_the_same_values_inside_and_the_fill_outside() -> None:
+    rng = np.random.default_rng(3)
+    values = torch.as_tensor(rng.normal(size=(7, 9, 6)), dtype=torch.float32)
+    grid = SDFGrid(values, np.array([0.1, -0.2, 0.3]), 0.02)
+    lo, hi = grid.bounds
+    p = torch.as_tensor(rng.uniform(lo - 0.05, hi + 0.05, size=(40, 50, 3)), dtype=torch.float32)
+    inside = ((p.double() >= torch.as_tensor(lo)) & (p.double() <= torch.as_tensor(hi))).all(-1)
+    assert 0 < int(inside.sum()) < inside.numel()  # both kinds of points
+    out = grid.query_in_box(p)
+    assert out.shape == (40, 50)
+    assert torch.equal(out[inside], grid.query(p)[inside])  # bit for bit
+    assert torch.isinf(out[~inside]).all()
+    assert torch.equal(grid.query_in_box(p, fill=-1.0)[~inside], torch.full_like(out[~inside], -1))
+    assert torch.isinf(grid.query_in_box(p[:1, :1] + 10.0)).all()  # nothing inside at all
+
+
 def test_sphere_grid_matches_analytic(sphere_grid: SDFGrid) -> None:
     voxel = float(sphere_grid.spacing)
     assert sphere_grid.values.dtype == torch.float32

@@ -196,6 +196,7 @@ def refine_contacts(
     base = {s: torch.as_tensor(vertices[s])[:, ::stride].float().contiguous() for s in sides}
     # Ask the subsample for the full count: then the whole mesh surely has it.
     needed = max(int(cfg.contact_vertices), 1)
+    distances = _distances(sdf, mesh, cfg.reach)
     passes = max(int(cfg.passes), 1)
     for k_pass in range(passes + 1):
         # The last pass is not smoothed: it puts the remaining corrections exactly in place
@@ -206,8 +207,7 @@ def refine_contacts(
         for side in sides:
             verts = _shifted(base[side], offsets[side])  # (T, V, 3) world
             pts = _object_frame(verts, trans_t, rot_t)
-            with torch.no_grad():
-                dist = sdf.query(pts).double().numpy()  # (T, V)
+            dist = distances(pts)  # (T, V)
             t_idx = np.arange(seq.num_frames)
             deep = dist.argmin(axis=1)  # the deepest (or closest) vertex of each frame
             dmin = dist[t_idx, deep]
@@ -247,24 +247,46 @@ def refine_contacts(
     out = _with_offsets(seq, offsets)
     if cfg.settle_after_release:
         verts = {s: _shifted(base[s], offsets[s]) for s in sides}
-        out = _settle_after_release(out, verts, sdf, int(grasp_frame), cfg, needed, support)
+        out = _settle_after_release(out, verts, distances, int(grasp_frame), cfg, needed, support)
     return out
+
+
+def _distances(
+    sdf: SDFGrid, mesh: ObjectMesh, reach: float
+) -> Callable[[torch.Tensor], np.ndarray]:
+    """``points (..., 3) -> (...,)`` float64 signed distances on ``sdf``, where only those
+    nearer than ``reach`` matter: when the grid's box extends at least ``reach`` beyond the
+    mesh (the refinement's own grid has ``grid_padding``), points outside it are farther than
+    that from the surface and get +inf without being interpolated
+    (:meth:`~hoisynth.geometry.sdf_grid.SDFGrid.query_in_box`: the same values inside, the same
+    decisions, most hand vertices skipped); else every point is interpolated."""
+    grid = sdf.bounds
+    lo, hi = np.asarray(mesh.bounds, np.float64)
+    margin = float(min((lo - grid[0]).min(), (grid[1] - hi).min()))
+    boxed = margin >= reach
+
+    def distances(points: torch.Tensor) -> np.ndarray:
+        with torch.no_grad():
+            d = sdf.query_in_box(points) if boxed else sdf.query(points)
+        return d.double().numpy()
+
+    return distances
 
 
 def _contact_frames(
     seq: HOISequence,
     hand_verts: dict[str, torch.Tensor],
-    sdf: SDFGrid,
+    distances: Callable[[torch.Tensor], np.ndarray],
     cfg: RefineConfig,
     needed: int,
 ) -> dict[str, np.ndarray]:
     """side -> (T,) bool: the hand (world vertices (T, V, 3) per side) touches the object
-    (``needed`` vertices within the threshold)."""
+    (``needed`` vertices within the threshold; ``distances``: of object-frame points, from
+    :func:`_distances`)."""
     trans_t, rot_t = _object_pose(seq)
     touch = {}
     for side, verts in hand_verts.items():
-        with torch.no_grad():
-            dist = sdf.query(_object_frame(verts, trans_t, rot_t)).double().numpy()
+        dist = distances(_object_frame(verts, trans_t, rot_t))
         touch[side] = (np.abs(dist) < cfg.contact_threshold).sum(axis=1) >= needed
     return touch
 
@@ -272,7 +294,7 @@ def _contact_frames(
 def _settle_after_release(
     seq: HOISequence,
     hand_verts: dict[str, torch.Tensor],
-    sdf: SDFGrid,
+    distances: Callable[[torch.Tensor], np.ndarray],
     grasp_frame: int,
     cfg: RefineConfig,
     needed: int,
@@ -288,7 +310,7 @@ def _settle_after_release(
         quaternion_to_axis_angle,
     )
 
-    touch_by = _contact_frames(seq, hand_verts, sdf, cfg, needed)
+    touch_by = _contact_frames(seq, hand_verts, distances, cfg, needed)
     touch = np.any(np.stack(list(touch_by.values())), axis=0)
     touching = np.nonzero(touch[grasp_frame:])[0]
     if touching.size == 0:

@@ -10,9 +10,10 @@ construction (world z-up, table at z = 0):
    what each frame needs).
 2. *Holds*: a hand holds the object on frames where at least ``hold_vertices`` of its (every
    ``vertex_stride``-th) vertices are within ``contact_threshold`` of it (on the object's signed
-   distance grid); gaps up to ``fill_gap_frames`` are filled, runs shorter than
-   ``min_hold_frames`` dropped. When one hand lets go in the air and another takes hold within
-   ``bridge_frames``, the first holds on until the second has it (a pass).
+   distance grid; with ``exact_contacts``, the mesh's exact distances near the surface); gaps
+   up to ``fill_gap_frames`` are filled, runs shorter than ``min_hold_frames`` dropped. When
+   one hand lets go in the air and another takes hold within ``bridge_frames``, the first holds
+   on until the second has it (a pass).
 3. *Object*: static where no hand holds it (at its pose before the first hold: on the table);
    while held, it follows the network's own object motion *relative to the first held frame*
    (so nothing jumps when the hold starts, wherever the raw object was), lifted where it would
@@ -79,6 +80,11 @@ class TrackConfig:
     sigma: float = 2.0
     pull: bool = True
     pull_reach: float = 0.05
+    #: the holds from the mesh's exact distances near the surface (libigl; +0.3 s for its
+    #: import on the first sequence) instead of the object's SDF grid alone, which the contact
+    #: refinement and the summaries use too (docs/benchmarks.md: the holds' ends move by a
+    #: frame or two in half of the sequences, the penetration and contact figures do not)
+    exact_contacts: bool = False
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -193,18 +199,27 @@ def _pose_hand(
 
 
 def _near_distances(
-    mesh: ObjectMesh, sdf: SDFGrid, points: np.ndarray, threshold: float
+    mesh: ObjectMesh, sdf: SDFGrid, points: np.ndarray, threshold: float, exact: bool = False
 ) -> np.ndarray:
-    """(N,) signed distances of (N, 3) object-frame points, exact (the mesh's own) where they
-    may be within ``threshold`` of the surface, else the grid's (certainly farther): the
+    """(N,) signed distances of (N, 3) object-frame points as far as they decide "within
+    ``threshold``": the grid's (:meth:`~hoisynth.geometry.sdf_grid.SDFGrid.query_in_box`, +inf
+    outside its box, which lies farther than any threshold from a padded grid's mesh), and with
+    ``exact`` the mesh's own where they may be within ``threshold`` of the surface (the
     trilinear grid of the 1-Lipschitz signed distance errs by at most sqrt(3) x its spacing, as
-    in the evaluation's contact test (:meth:`hoisynth.eval.physical.PreparedObject.
-    signed_distance_near`), without building the evaluation's voxel lattice."""
+    in the evaluation's contact test, :meth:`hoisynth.eval.physical.PreparedObject.
+    signed_distance_near`, without building the evaluation's voxel lattice)."""
+    pts = torch.as_tensor(points, dtype=torch.float32)
+    grid = sdf.bounds
+    lo, hi = np.asarray(mesh.bounds, np.float64)
     with torch.no_grad():
-        d = sdf.query(torch.as_tensor(points, dtype=torch.float32)).double().numpy()
-    near = d <= threshold + np.sqrt(3.0) * float(sdf.spacing) + 1e-4
-    if near.any():
-        d[near] = mesh.signed_distance(points[near])
+        if min((lo - grid[0]).min(), (grid[1] - hi).min()) >= threshold:
+            d = sdf.query_in_box(pts).double().numpy()
+        else:  # a box too tight to tell: every point interpolated
+            d = sdf.query(pts).double().numpy()
+    if exact:
+        near = d <= threshold + np.sqrt(3.0) * float(sdf.spacing) + 1e-4
+        if near.any():
+            d[near] = mesh.signed_distance(points[near])
     return d
 
 
@@ -275,7 +290,9 @@ def consistent_track(
     holds, counts = {}, {}
     for s in sides:
         local = np.matmul(verts[s] - t_o[:, None], rot_o)  # R^T (v - t), row vectors
-        d = _near_distances(mesh, sdf, local.reshape(-1, 3), cfg.contact_threshold)
+        d = _near_distances(
+            mesh, sdf, local.reshape(-1, 3), cfg.contact_threshold, cfg.exact_contacts
+        )
         d = d.reshape(local.shape[:2])
         counts[s] = (d <= cfg.contact_threshold).sum(axis=1)
         holds[s] = hold_runs(

@@ -232,6 +232,34 @@ class SDFGrid(torch.nn.Module):
         box_dist = torch.where(sq > 0, torch.sqrt(sq.clamp_min(1e-30)), torch.zeros_like(sq))
         return (inside_value + box_dist).reshape(batch)
 
+    def query_in_box(self, points: torch.Tensor, fill: float = float("inf")) -> torch.Tensor:
+        """:meth:`query`'s values (the same numbers) at the points inside the grid's box, and
+        ``fill`` at the others, without interpolating those (not differentiable).
+
+        For a grid built with ``padding`` around the mesh, a point outside the box is at least
+        ``padding`` from the surface: callers that only act on points nearer than that (the
+        contact refinement's reach, the contact threshold) get the same decisions for much
+        less work, as most of a sequence's hand vertices are far from the object.
+        """
+        vals = self.values
+        p = torch.as_tensor(points).detach()
+        if p.shape[-1:] != (3,):
+            raise ValueError(f"points must have shape (..., 3), got {tuple(p.shape)}")
+        p = p.to(dtype=vals.dtype, device=vals.device)
+        batch = p.shape[:-1]
+        p = p.reshape(-1, 3)
+        nx, ny, nz = vals.shape
+        top = torch.tensor([nx - 1, ny - 1, nz - 1], dtype=vals.dtype, device=vals.device)
+        g = (p - self.origin) / self.spacing  # continuous grid index, as in query
+        inside = ((g >= 0) & (g <= top)).all(dim=-1)
+        out = torch.full((p.shape[0],), float(fill), dtype=vals.dtype, device=vals.device)
+        if bool(inside.any()):
+            unit = (g[inside] * (2.0 / top) - 1.0).flip(-1).reshape(1, 1, 1, -1, 3)
+            out[inside] = F.grid_sample(
+                vals[None, None], unit, mode="bilinear", padding_mode="border", align_corners=True
+            ).reshape(-1)
+        return out.reshape(batch)
+
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         """Same as :meth:`query`."""
         return self.query(points)
