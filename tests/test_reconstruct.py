@@ -124,6 +124,26 @@ def test_proximity_gate_rejects_a_sequence_without_grasp() -> None:
     assert detect_grasp(pos, rot, thumb_off, fps) is None
 
 
+def test_video_thumb_gate_allows_the_video_thumb_error() -> None:
+    """Keypoints lifted from video: the thumb tip may sit 6-10 cm off at a grasp whose other
+    tips touch (MediaPipe's thumb); the video settings' wider thumb gate finds that grasp, the
+    tracks' 5 cm gate does not, and a thumb farther than the video gate still shuts it."""
+    from hoisynth.reconstruct.pipeline import ReconstructConfig
+
+    pos, rot, fps, tips = _approach()
+    base = ReconstructConfig(support_tolerance=0.03)
+    video = base.for_video()
+    assert video.transitions.thumb_gate == base.video_thumb_gate == 0.10
+    assert video.support_tolerance == 0.03 and video.fit == base.fit  # nothing else changes
+    assert base.transitions.thumb_gate == 0.05
+    tips[:, 0] = np.maximum(tips[:, 0], 0.08)
+    assert detect_grasp(pos, rot, tips, fps, base.transitions) is None
+    g = detect_grasp(pos, rot, tips, fps, video.transitions)
+    assert g is not None and abs(g - 30) <= 2, g
+    tips[:, 0] = np.maximum(tips[:, 0], 0.15)
+    assert detect_grasp(pos, rot, tips, fps, video.transitions) is None
+
+
 def test_release_when_the_hand_opens() -> None:
     T, fps = 80, 20.0
     pos = np.zeros((T, 3))

@@ -95,6 +95,7 @@ def reconstruct_video_folder(
         else:
             meshes.append(mesh)
     model = landmarker_model_path(model_path)
+    config = config.for_video()
 
     def job(r: VideoRecording) -> _MakeTracks:
         def run() -> tuple[TrackSequence | None, dict[str, Any]]:

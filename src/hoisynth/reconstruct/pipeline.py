@@ -7,7 +7,7 @@ sequence when every filter passes, else the reason it was rejected (one line).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -70,6 +70,10 @@ class ReconstructConfig:
         support_tolerance: the carried object rests on the table when its lowest point is
             within this of where it was at the start (metres; for releases without a visible
             opening, :func:`~hoisynth.reconstruct.transitions.detect_release`).
+        video_thumb_gate: the grasp's thumb gate on keypoints lifted from video
+            (:meth:`for_video`; metres): MediaPipe's thumb is its least accurate chain, and
+            on rendered hands the lifted thumb tip sits 6-10 cm from the surface at the true
+            grasp of some hands whose other tips touch (the tracks' 5 cm gate stays shut).
     """
 
     fit: FitConfig = FitConfig()
@@ -82,6 +86,12 @@ class ReconstructConfig:
     sdf_resolution: int = 48
     pose_ramp_s: float = 0.5
     support_tolerance: float = 0.02
+    video_thumb_gate: float = 0.10
+
+    def for_video(self) -> ReconstructConfig:
+        """These settings for keypoints lifted from video: the thumb gate ``video_thumb_gate``."""
+        return replace(self, transitions=replace(self.transitions,
+                                                 thumb_gate=self.video_thumb_gate))  # fmt: skip
 
     def __post_init__(self) -> None:
         if self.align_moves not in ("hands", "object"):

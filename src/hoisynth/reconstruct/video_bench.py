@@ -162,7 +162,7 @@ def run_video_benchmark(
         rest_keypoints,
     )
 
-    config = config or ReconstructConfig()
+    config = (config or ReconstructConfig()).for_video()
     hand = hands.create("openhand", flat_hand_mean=True)
     rows = []
     for i, seq in enumerate(tqdm(sequences, desc="video", unit="seq", leave=False)):
