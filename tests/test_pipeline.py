@@ -385,3 +385,29 @@ def test_export_model_keeps_what_sampling_needs(tiny_model, tmp_path) -> None:
     assert tuned.resolve_guidance(GenerationConfig(guidance_scale=1.0)) == 1.0
     b = tuned.generate_features("The person lifts the glass.", "glass_medium", 1, 0, cfg)
     assert not torch.allclose(a.full, b.full)
+
+
+def test_phase_times_add_up_to_the_generation_and_leave_nothing_wrapped(pipe) -> None:
+    """bench generate's per-phase breakdown: every phase of one generation is timed once per
+    call (exclusive of the phases it calls), the phases and the rest add up to the block, and
+    the wrapped functions are the originals again afterwards."""
+    import hoisynth.refine as refine
+    from hoisynth.pipeline import core
+    from hoisynth.pipeline.phases import phase_times
+
+    originals = (core.HOIPipeline._sample_stage, refine.refine_contacts, core.postprocess)
+    cfg = GenerationConfig(steps=3, num_frames=60, grasp_frames=30)
+    with phase_times() as times:
+        seq = pipe.generate("The person lifts the glass.", "glass_medium", 1, 0, cfg)[0]
+    assert (core.HOIPipeline._sample_stage, refine.refine_contacts, core.postprocess) == originals
+    rows = {name: (wall, cpu, calls) for name, wall, cpu, calls in times.rows()}
+    assert rows["sampling.grasp"][2] == 1 and rows["sampling.interaction"][2] == 1
+    assert rows["refine"][2] == 2  # the refinement and the track's pull-in refinement
+    assert rows["track"][2] == 1 and rows["cleanup"][2] == 1
+    # posed by the refinement (its vertices reach the track unless its release step re-posed
+    # a hand) and for the transition speed
+    assert rows["hand_posing"][2] in (2, 3)
+    assert all(wall >= 0.0 and cpu >= 0.0 for wall, cpu, _ in rows.values())
+    assert sum(wall for wall, _, _ in rows.values()) == pytest.approx(times.total_wall, rel=1e-6)
+    assert "sampling.grasp" in times.format() and seq.metadata["contact_track"]["holds"] is not None
+    assert set(times.as_dict()) == {*rows, "total"}

@@ -201,3 +201,22 @@ def test_skipping_the_points_outside_the_grid_box_changes_nothing(held_sequence,
     for side in seq.present_sides:
         assert np.array_equal(fast.hands[side].transl, slow.hands[side].transl)
     assert np.array_equal(fast.object_transl, slow.object_transl)
+
+
+def test_the_refined_hands_posed_vertices_are_handed_on(held_sequence) -> None:
+    """``posed=`` gets the returned sequence's hand vertices (moved by the offsets, not posed
+    again), which the contact track then uses instead of posing the hands itself."""
+    import torch
+
+    hand = OpenHand()
+    mesh = ObjectMesh.from_trimesh(held_sequence.object_mesh_trimesh(), repair=False)
+    posed: dict = {}
+    out = refine_contacts(
+        _shift(held_sequence, 0.012), mesh, hand, 0, RefineConfig(settle_after_release=False),
+        posed=posed,
+    )  # fmt: skip
+    assert set(posed) == set(out.present_sides)
+    with torch.inference_mode():
+        again = out.hand_outputs(hand)
+    for side, verts in posed.items():
+        np.testing.assert_allclose(verts.numpy(), again[side].vertices.numpy(), atol=2e-6)

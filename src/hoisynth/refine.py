@@ -157,6 +157,7 @@ def refine_contacts(
     holders: tuple[str, ...] | None = None,
     vertices: dict[str, torch.Tensor] | None = None,
     support: Support | None = None,
+    posed: dict[str, torch.Tensor] | None = None,
 ) -> HOISequence:
     """A copy of ``seq`` with hand translations refined (see the module docstring).
 
@@ -174,6 +175,9 @@ def refine_contacts(
             has them (else the hands are posed here).
         support: the height of what the object rests on (a scene's shelf; None: the table),
             for "needs a hand" and where a released object comes down to.
+        posed: a dict filled with side -> (T, V, 3) float32 world vertices of the returned
+            sequence's hands (the posed vertices moved by the offsets: the next step need not
+            pose them again); a hand that the release step re-posed is left out.
     """
     from hoisynth.geometry.smoothing import gaussian_smooth
 
@@ -245,9 +249,14 @@ def refine_contacts(
         if not changed:
             break
     out = _with_offsets(seq, offsets)
+    shifted = out
     if cfg.settle_after_release:
         verts = {s: _shifted(base[s], offsets[s]) for s in sides}
         out = _settle_after_release(out, verts, distances, int(grasp_frame), cfg, needed, support)
+    if posed is not None:
+        for s in sides:
+            if out.hands[s] is shifted.hands[s]:  # only translated: the same vertices, moved
+                posed[s] = _shifted(torch.as_tensor(vertices[s]).float(), offsets[s])
     return out
 
 

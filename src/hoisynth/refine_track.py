@@ -237,11 +237,15 @@ def consistent_track(
     sdf: SDFGrid | None = None,
     config: TrackConfig | None = None,
     support: Support | None = None,
+    vertices: dict[str, torch.Tensor] | None = None,
 ) -> HOISequence:
     """A copy of ``seq`` whose object moves only with the hands that hold it (see the module
     docstring); ``metadata["contact_track"]`` records the holds found. ``support``: the height
     of what the object rests on under each position (a scene's shelf board; None: the table),
-    which a put-down object is lowered onto instead of the table."""
+    which a put-down object is lowered onto instead of the table. ``vertices``: side -> (T, V,
+    3) posed world vertices of ``seq``'s hands when the caller has them (the contact
+    refinement's, :func:`hoisynth.refine.refine_contacts` ``posed=``); the others are posed
+    here."""
     from hoisynth.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
     from hoisynth.refine import support_heights
     from hoisynth.text.prompt import parse_prompt, says_put_down
@@ -256,11 +260,14 @@ def consistent_track(
 
         sdf = object_sdf(mesh)
     put_down = bool(text) and says_put_down(text, parse_prompt(text).action)
-    with torch.inference_mode():
-        outputs = seq.hand_outputs(hand_model)
+    given = {s: v for s, v in (vertices or {}).items() if s in sides}
+    if len(given) < len(sides):
+        with torch.inference_mode():
+            outputs = seq.hand_outputs(hand_model)
+        given = {s: given.get(s, outputs[s].vertices) for s in sides}
     stride = max(int(cfg.vertex_stride), 1)
-    verts = {s: outputs[s].vertices.detach().double().numpy()[:, ::stride] for s in sides}
-    full_verts = {s: outputs[s].vertices.detach().double().numpy() for s in sides}
+    full_verts = {s: torch.as_tensor(given[s]).detach().double().numpy() for s in sides}
+    verts = {s: full_verts[s][:, ::stride].copy() for s in sides}
     wrist0 = {}
     rot_own, pos_own = {}, {}
     for s in sides:

@@ -580,23 +580,29 @@ class HOIPipeline:
         support = None if cfg.scene_guidance is None else cfg.scene_guidance.support
         if cfg.postprocess:
             seq = postprocess(seq, mesh, n_g - 1)
+            posed: dict[str, torch.Tensor] = {}  # the refined hands' vertices, posed once
             if cfg.refine_contacts:
                 from hoisynth.refine import refine_contacts
 
                 seq = refine_contacts(
-                    seq, mesh, self.hand_model, n_g - 1, sdf=sdf, holders=holders, support=support
-                )
+                    seq, mesh, self.hand_model, n_g - 1, sdf=sdf, holders=holders,
+                    support=support, posed=posed,
+                )  # fmt: skip
             fixed = bool(getattr(cfg.scene_guidance, "fixes_object_track", False))
             if cfg.contact_track and not fixed:
                 from hoisynth.refine_track import consistent_track
 
                 seq = consistent_track(
-                    seq, mesh, self.hand_model, n_g - 1, text, sdf, support=support
-                )
+                    seq, mesh, self.hand_model, n_g - 1, text, sdf, support=support,
+                    vertices=posed,
+                )  # fmt: skip
             elif cfg.contact_track:  # a guide set the object's track: only the hands' part
                 from hoisynth.refine_track import lift_above_table
 
-                seq = lift_above_table(seq, self.hand_model)
+                given = {s: v.double().numpy() for s, v in posed.items()}
+                if len(given) < len(seq.present_sides):
+                    given = None
+                seq = lift_above_table(seq, self.hand_model, vertices=given)
             finish = getattr(cfg.scene_guidance, "finish", None)
             if finish is not None:  # e.g. hands pushed out of the scene's parts
                 seq = finish(seq, self.hand_model)
