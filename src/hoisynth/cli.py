@@ -612,7 +612,13 @@ def bench_generate(
     config = GenerationConfig(steps=steps, refine_contacts=not no_refine)
     if scene is not None:  # as `generate --scene` does it (scene guidance with these weights)
         config = _bench_scene_config(config, scene, checkpoint, text)
-    with phase_times() as phases:
+    scene_phases = {  # scene guidance's parts (the guide's own functions)
+        "scene.plan": ("hoisynth.pipeline.core", "HOIPipeline._guide_callback"),
+        "scene.path": ("hoisynth.scene.guidance", "_PathImpute.__call__"),
+        "scene.clearance": ("hoisynth.scene.guidance", "_HandClearance.__call__"),
+        "scene.finish": ("hoisynth.scene.guidance", "SceneGuidance.finish"),
+    }
+    with phase_times(scene_phases if scene is not None else None) as phases:
         pipe.generate(text, object_, 1, 0, config)
     t3 = time.perf_counter()
     c3 = time.process_time()

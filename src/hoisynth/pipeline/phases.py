@@ -78,7 +78,7 @@ class PhaseTimes:
     def rows(self) -> list[tuple[str, float, float, int]]:
         """(phase, wall s, CPU s, calls) in :data:`PHASES` order, then ``other`` (the rest of
         the block)."""
-        order = ["object", "encode", "sampling.grasp", "sampling.interaction", *PHASES]
+        order = ["object", "encode", "sampling.grasp", "sampling.interaction", *PHASES, *self.wall]
         order = [n for n in dict.fromkeys(order) if n in self.wall]
         out = [(n, self.wall[n], self.cpu[n], self.calls[n]) for n in order]
         other_w = self.total_wall - sum(self.wall.values())
@@ -114,12 +114,15 @@ def _stage_label(pipe: Any, stage: Any, *_: Any, **__: Any) -> str:
 
 
 @contextlib.contextmanager
-def phase_times() -> Iterator[PhaseTimes]:
-    """Time the phases of every generation run inside the block (see the module docstring)."""
+def phase_times(extra: dict[str, tuple[str, str]] | None = None) -> Iterator[PhaseTimes]:
+    """Time the phases of every generation run inside the block (see the module docstring).
+
+    ``extra``: more phases, ``{name: (module, attribute path)}``, e.g. a scene guide's parts
+    (a higher layer's functions, which this module does not name itself)."""
     times = PhaseTimes()
     saved: list[tuple[Any, str, Any]] = []
     try:
-        for name, (module, path) in PHASES.items():
+        for name, (module, path) in {**PHASES, **(extra or {})}.items():
             owner, attr = _resolve(module, path)
             original = owner.__dict__[attr] if isinstance(owner, type) else getattr(owner, attr)
             label: Callable[..., str] | str = _stage_label if name == "sampling" else name
