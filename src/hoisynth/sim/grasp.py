@@ -9,7 +9,10 @@ the person uses and a bounded offset of the hand's root, so that
 - each used finger's pad presses ``squeeze`` into the object at the surface point the person's
   finger is closest to (its skin within ``near``, :class:`~hoisynth.sim.motion.FingerContacts`);
 - no other hand geom sinks more than ``margin`` into the object, none comes closer than the
-  retargeting's clearance to the table;
+  retargeting's clearance to the table, at the key frame and also as the grasp is carried
+  rigidly with the object to the window's first and last frames (:func:`table_at`), where the
+  object stands on the table (the key frame is a lifted one: a grasp solved there alone put the
+  Shadow's thumb or palm into the table at the window's start, items 1, 6 and 18 of 20);
 - the palm moves at most ``max_shift`` and turns at most ``max_turn_deg`` from the retargeting
   (a hand 10 cm away is not pulled onto the object);
 - fingers the person does not use keep their retargeted angles. A finger is used when its
@@ -32,6 +35,14 @@ the grasp's angles; over ``blend_s`` before and after the run, root and joints b
 to the replay. The simulator's closed-loop squeeze (:mod:`hoisynth.sim.rollout`) still acts on
 top. No weld, equality or force between hand and object is added: only the PD targets change.
 
+Other contact sets (:data:`GRASP_VARIANTS`, tried in turn by
+:func:`hoisynth.sim.simulate.plan_grasps` when a planning rollout of the previous one does not
+hold): ``antipodal`` puts the thumb on the surface point that best opposes the other used
+fingers near the person's thumb contact and above the table at the window's start (robot
+contact points: the person's thumb point can be one the robot's thicker thumb cannot press
+without meeting the table, and a hook grasp has no thumb at all); ``clear_table`` keeps every
+hand geom off the table as the grasp is carried to the window's first and last frames.
+
 Everything is deterministic (damped least squares on MuJoCo's kinematics and collision
 distances, fixed iteration counts).
 """
@@ -48,10 +59,23 @@ from hoisynth.sim.motion import FINGER_ORDER, HumanMotion
 from hoisynth.sim.retarget import Retargeting, RobotTrajectory
 from hoisynth.sim.robots import RobotHand, load_robot
 
-__all__ = ["GRASP_MODES", "GraspConfig", "GraspReport", "opposing", "synthesize_grasps"]
+__all__ = [
+    "GRASP_MODES", "GRASP_VARIANTS", "GraspConfig", "GraspReport", "antipodal_point", "opposing", "synthesize_grasps",
+    "table_at",
+]  # fmt: skip
 
 #: ``--grasp`` choices: ``synth`` (this module) or ``replay`` (the retargeted human grasp).
 GRASP_MODES: tuple[str, ...] = ("synth", "replay")
+
+#: The contact sets :func:`hoisynth.sim.simulate.plan_grasps` tries in turn (changes to
+#: :class:`GraspConfig`): the person's contact points; the thumb opposite the other fingers
+#: (``antipodal``); each also clearing the table at the window's ends (``clear_table``).
+GRASP_VARIANTS: tuple[dict[str, bool], ...] = (
+    {},
+    {"antipodal": True},
+    {"clear_table": True},
+    {"antipodal": True, "clear_table": True},
+)
 
 
 @dataclass
@@ -76,6 +100,16 @@ class GraspConfig:
         closure_angle_deg: half-angle of the friction cones of the opposition test.
         closure_gap: two opposing contacts are at least this far apart.
         iters: damped least-squares iterations per grasp.
+        clear_table: the grasp also clears the table of the window's first and last frames,
+            carried rigidly with the object into the key frame (:func:`table_at`).
+        antipodal: the thumb's target is the surface point that best opposes the other used
+            fingers' contacts (two-contact force closure within ``closure_angle_deg``) within
+            ``antipodal_radius`` of the person's thumb contact, at least ``table_gap`` above
+            the table at the window's start (:func:`_antipodal_thumb`); the thumb is pressed
+            there even if the person does not use it (a hook grasp gets an opposing thumb).
+            Needs another used finger: an opened hand still gets no grasp.
+        antipodal_radius: search radius of ``antipodal`` around the person's thumb contact.
+        table_gap: ``antipodal`` points are at least this far above the table.
     """
 
     near: float = 0.02
@@ -91,6 +125,10 @@ class GraspConfig:
     closure_angle_deg: float = 60.0
     closure_gap: float = 0.005
     iters: int = 60
+    clear_table: bool = False
+    antipodal: bool = False
+    antipodal_radius: float = 0.03
+    table_gap: float = 0.01
 
 
 @dataclass
@@ -186,7 +224,10 @@ class _GraspSolver:
     def __init__(self, robot: RobotHand, world: HumanMotion, scale: float, cfg: GraspConfig):
         w = IKWeights()
         w.clearance *= scale
-        self.ik = FrameIK(robot, world.vertices, w, world.parts)
+        # two extra tables: the table at the window's first and last frames, carried into the key
+        # frame with the object (the grasp moves rigidly with the object, so where the object
+        # stands on the table there the fingers must clear the table too)
+        self.ik = FrameIK(robot, world.vertices, w, world.parts, moving_tables=2)
         self.cfg, self.scale = cfg, scale
         self.fdofs = _finger_dofs(self.ik)
         m = self.ik.model
@@ -291,6 +332,126 @@ class _GraspSolver:
         return (np.reshape(pts, (-1, 3)), np.reshape(nrm, (-1, 3)), err, pen / s, shift, turn)
 
 
+def table_at(
+    object_pos: np.ndarray, object_rot: np.ndarray, key: int, t: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pose (position, rotation) of the table of frame ``t`` in frame ``key``'s world.
+
+    The grasp moves rigidly with the object (``O_t O_k^-1``), so a hand pose at the key frame
+    meets the table of frame ``t`` where ``O_k O_t^-1`` carries that table: a point ``x`` of
+    frame ``t``'s world goes to ``R_k R_t^T (x - p_t) + p_k``.
+    """
+    rot = object_rot[key] @ object_rot[t].T
+    return object_pos[key] - rot @ object_pos[t], rot
+
+
+def antipodal_point(
+    centres: np.ndarray,
+    outward: np.ndarray,
+    p: np.ndarray,
+    inward_p: np.ndarray,
+    anchor: np.ndarray,
+    radius: float,
+    cos_cone: float,
+    allowed: np.ndarray | None = None,
+) -> int | None:
+    """Index of the surface sample (``centres``, outward normals ``outward``) that opposes the
+    contact ``p`` (inward normal ``inward_p``) best within ``radius`` of ``anchor``, or None.
+
+    A sample q opposes p when the line from p to q lies within ``acos(cos_cone)`` of p's
+    inward normal and the line from q to p within it of q's (two-contact force closure, as
+    :func:`opposing`); among those the one with the largest smaller of the two cosines wins,
+    less 0.1 per ``radius`` of distance from ``anchor`` (the person's contact region).
+    ``allowed`` masks samples out (e.g. below the table).
+    """
+    diff = centres - p
+    dist = np.linalg.norm(diff, axis=1)
+    u = diff / np.maximum(dist, 1e-12)[:, None]
+    along_p = u @ inward_p
+    along_q = np.einsum("ij,ij->i", -u, -outward)
+    score = np.minimum(along_p, along_q) - 0.1 * np.linalg.norm(centres - anchor, axis=1) / radius
+    ok = (along_p >= cos_cone) & (along_q >= cos_cone) & (dist > 1e-9)
+    ok &= np.linalg.norm(centres - anchor, axis=1) <= radius
+    if allowed is not None:
+        ok &= allowed
+    if not ok.any():
+        return None
+    return int(np.flatnonzero(ok)[np.argmax(score[ok])])
+
+
+def _ray_exit(
+    vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray, direction: np.ndarray
+) -> np.ndarray | None:
+    """Where the ray ``origin + t direction`` (t > 0) first leaves the mesh (Moller-Trumbore),
+    or None: the far side of the object behind a contact."""
+    v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
+    e1, e2 = v1 - v0, v2 - v0
+    pv = np.cross(direction, e2)
+    det = np.einsum("ij,ij->i", e1, pv)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    tv = origin - v0
+    u = np.einsum("ij,ij->i", tv, pv) * inv
+    qv = np.cross(tv, e1)
+    v = (qv @ direction) * inv
+    t = np.einsum("ij,ij->i", e2, qv) * inv
+    leaving = np.cross(e1, e2) @ direction > 0
+    size = float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
+    hit = ok & leaving & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-6 * size)
+    if not hit.any():
+        return None
+    return origin + float(t[hit].min()) * direction
+
+
+def _antipodal_thumb(
+    world: HumanMotion,
+    used: list[int],
+    local: np.ndarray,
+    outward: np.ndarray,
+    cfg: GraspConfig,
+    scale: float,
+    start: int,
+) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """``used``, pad targets and their outward normals (object frame, tips order, thumb first)
+    with the thumb's target moved to the surface point that best opposes the other used
+    fingers' contacts (:attr:`GraspConfig.antipodal`); unchanged when there is none.
+
+    The search runs over the mesh's face centres within ``antipodal_radius`` of the person's
+    thumb contact (or, when the person does not use the thumb, of the point where a ray from
+    the other fingers' contacts along their inward normal leaves the object: a handle's far
+    side), and skips points less than ``table_gap`` above the table at the window's first
+    frame (``start``), where the object stands on it.
+    """
+    others = [i for i in used if i != 0]
+    if not others:
+        return used, local, outward
+    p = local[others].mean(axis=0)
+    d = -outward[others].mean(axis=0)
+    if np.linalg.norm(d) < 1e-6:
+        return used, local, outward
+    d = d / np.linalg.norm(d)
+    verts, faces = world.vertices, world.faces
+    if 0 in used:
+        anchor = local[0]
+    else:
+        anchor = _ray_exit(verts, faces, p, d)
+        if anchor is None:
+            return used, local, outward
+    tri = verts[faces]
+    centres = tri.mean(axis=1)
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1), 1e-12)[:, None]
+    height = (centres @ world.object_rot[start].T + world.object_pos[start])[:, 2]
+    cos_cone = float(np.cos(np.radians(cfg.closure_angle_deg)))
+    best = antipodal_point(centres, nrm, p, d, anchor, cfg.antipodal_radius * scale, cos_cone,
+                           height > cfg.table_gap * scale)  # fmt: skip
+    if best is None:
+        return used, local, outward
+    local, outward = local.copy(), outward.copy()
+    local[0], outward[0] = centres[best], nrm[best]
+    return sorted(set(used) | {0}), local, outward
+
+
 def _windows(world: HumanMotion, side: str, cfg: GraspConfig, scale: float, merge: int):
     c = world.contacts[side]
     near_any = (c.distance < cfg.touch * scale).any(axis=1)
@@ -352,10 +513,18 @@ def synthesize_grasps(
             c = world.contacts[side]
             local = c.point[k, [finger_idx[i] for i in range(len(robot.tips))]]
             inward = c.normal[k, [finger_idx[i] for i in range(len(robot.tips))]]
+            if cfg.antipodal:
+                used, local, inward = _antipodal_thumb(world, used, local, inward, cfg, scale, a)
+                g.fingers = [robot.tips[i].finger for i in used]
             local = local - cfg.squeeze * scale * inward
             targets = world.object_rot[k] @ local.T
             targets = targets.T + world.object_pos[k]
             ik.set_object(world.object_pos[k], world.object_rot[k])
+            for mocap, t in zip(ik.table_mocaps, (a, b - 1), strict=True):
+                pos, rot = table_at(world.object_pos, world.object_rot, k, t)
+                if not cfg.clear_table:
+                    pos, rot = np.array([0.0, 0.0, -10.0]), np.eye(3)
+                ik.data.mocap_pos[mocap], ik.data.mocap_quat[mocap] = pos, quat_of(rot)
             q = solver.solve(q0, used, targets)
             pts, nrm, err, pen, shift, turn = solver.describe(q, q0, used, targets)
             rot_k = world.object_rot[k]

@@ -77,6 +77,7 @@ class FrameIK:
         vertices: np.ndarray | None,
         weights: IKWeights,
         parts: list[np.ndarray] | None = None,
+        moving_tables: int = 0,
     ):
         self.robot, self.w = robot, weights
         spec = kinematic_spec(robot)
@@ -101,6 +102,14 @@ class FrameIK:
             )  # fmt: skip
             for b in excluded:
                 spec.add_exclude(bodyname1=b, bodyname2="world")
+            for k in range(moving_tables):  # the table as seen from another frame (grasp.py)
+                body = spec.worldbody.add_body(name=f"ik_table{k}", mocap=True, pos=[0, 0, -10])
+                body.add_geom(
+                    name=f"ik_table{k}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[2, 2, 0.05],
+                    pos=[0, 0, -0.05], contype=0, conaffinity=1, margin=weights.probe, group=5,
+                )  # fmt: skip
+                for b in excluded:
+                    spec.add_exclude(bodyname1=b, bodyname2=f"ik_table{k}")
         m = self.model = spec.compile()
         m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
         self.data = mujoco.MjData(m)
@@ -122,6 +131,11 @@ class FrameIK:
             self.mocap = int(m.body_mocapid[m.body("ik_object").id])
             self.object_geom = m.geom("ik_object").id
             self.table_geom = m.geom("ik_table").id
+            self.table_mocaps = [int(m.body_mocapid[m.body(f"ik_table{k}").id])
+                                 for k in range(moving_tables)]  # fmt: skip
+            self.is_env = np.zeros(m.ngeom, bool)
+            self.is_env[[self.table_geom] + [m.geom(f"ik_table{k}").id
+                                             for k in range(moving_tables)]] = True  # fmt: skip
             self.is_object = m.geom_bodyid == m.body("ik_object").id
             tip_of_body = {m.body(t.body).id: k for k, t in enumerate(robot.tips)}
             self.pad_of = np.array([tip_of_body.get(int(m.geom_bodyid[g]), -1)
@@ -165,7 +179,7 @@ class FrameIK:
         for c in d.contact[: d.ncon]:
             g1, g2 = int(c.geom[0]), int(c.geom[1])
             n = np.asarray(c.frame[:3])  # from geom1 to geom2
-            if g1 == self.table_geom or self.is_object[g1]:
+            if self.is_env[g1] or self.is_object[g1]:
                 out.append((g2, float(c.dist), np.asarray(c.pos), n, g1))
             else:
                 out.append((g1, float(c.dist), np.asarray(c.pos), -n, g2))

@@ -122,13 +122,15 @@ def run_trial(
     trial: int,
     ctl: ControlConfig,
     on_frame: Callable[[int, mujoco.MjData], None] | None = None,
+    factors: tuple[float, float] | None = None,
 ) -> TrialRecord:
     """Simulate one trial of ``traj`` (robot-scale world) and record it frame by frame.
 
-    ``on_frame(t, data)`` is called after each recorded frame (e.g. to render it).
+    ``on_frame(t, data)`` is called after each recorded frame (e.g. to render it). ``factors``
+    (friction scale, mass scale) replaces the trial's randomisation (the grasp plan's check).
     """
     m = scene.model
-    fscale, mscale = trial_factors(seed, trial, ctl.randomise)
+    fscale, mscale = trial_factors(seed, trial, ctl.randomise) if factors is None else factors
     nominal = (m.geom_friction[scene.object_geoms, 0].copy(), m.body_mass[scene.object_body],
                m.body_inertia[scene.object_body].copy())  # fmt: skip
     m.geom_friction[scene.object_geoms, 0] = nominal[0] * fscale
