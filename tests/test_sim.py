@@ -247,3 +247,36 @@ def test_squeeze_presses_with_the_joints_proximal_to_the_contact():
         chain = [int(m.jnt_bodyid[m.joint("right/" + j).id]) for j in robot.flexion_joints["index"]]
         acts, _geoms = hand.fingers["index"]
         assert sorted(_act_link(m, a, chain) for a in acts) == expected, name
+
+
+def test_grasp_plan_retries_another_contact_set(tiny_dataset, monkeypatch):
+    import hoisynth.sim.simulate as simulate_module
+    from hoisynth.sim.retarget import retarget
+    from hoisynth.sim.simulate import plan_grasps
+
+    motion = human_motion(_lift_place(tiny_dataset))
+    traj = retarget(motion, "allegro")
+    calls = []
+    real = simulate_module.run_trial
+
+    def counted(*args, **kwargs):
+        calls.append(kwargs.get("factors"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(simulate_module, "run_trial", counted)
+    # a first contact set that uses no finger (none bends 10 rad) is refused, so the plan goes
+    # on to the person's contact points, which hold in the planning rollout
+    variants = ({"min_bend": 10.0}, {}, {"antipodal": True})
+    monkeypatch.setattr(simulate_module, "GRASP_VARIANTS", variants)
+    _out, report, v = plan_grasps(motion, traj, SimConfig(grasp_retries=2))
+    assert v == 1 and any(g.accepted for g in report.grasps)
+    assert calls == [(0.9, 1.1)]  # one planning rollout, less friction, more mass; success stops
+    # no retries: the first contact set, refused or not, without a rollout
+    calls.clear()
+    assert plan_grasps(motion, traj, SimConfig(grasp_retries=0))[2] == 0 and not calls
+    # a planning rollout nothing can pass (the object 100 times heavier): every accepted contact
+    # set is rolled out once, and the first is kept (a robot contact set only where it held)
+    variants = ({"min_bend": 10.0}, {}, {"squeeze": 0.006})
+    monkeypatch.setattr(simulate_module, "GRASP_VARIANTS", variants)
+    _out, _report, v = plan_grasps(motion, traj, SimConfig(grasp_retries=2, plan_factors=(1, 100)))
+    assert calls == [(1, 100)] * 2 and v == 0

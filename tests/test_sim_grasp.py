@@ -8,7 +8,13 @@ import trimesh
 from typer.testing import CliRunner
 
 from hoisynth.cli import app
-from hoisynth.sim.grasp import GraspConfig, opposing, synthesize_grasps
+from hoisynth.sim.grasp import (
+    GraspConfig,
+    _antipodal_thumb,
+    antipodal_point,
+    opposing,
+    synthesize_grasps,
+)
 from hoisynth.sim.ik import FrameIK, IKWeights
 from hoisynth.sim.motion import FINGER_ORDER, FingerContacts, HumanMotion
 from hoisynth.sim.retarget import Retargeting, RobotTrajectory
@@ -115,3 +121,47 @@ def test_unknown_grasp_mode_is_one_line(argv):
     result = CliRunner().invoke(app, [*argv, "--grasp", "weld"])
     assert result.exit_code == 2
     assert "unknown grasp mode 'weld'; pass --grasp synth or replay" in result.output
+
+
+def test_antipodal_point_picks_the_opposite_face_of_a_cube():
+    cube = trimesh.creation.box((0.04, 0.04, 0.04))
+    tri = np.asarray(cube.vertices)[np.asarray(cube.faces)]
+    centres, normals = tri.mean(axis=1), np.asarray(cube.face_normals)
+    p, inward = np.array([-0.02, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])  # a pad on the -x face
+    cos60 = np.cos(np.radians(60))
+    best = antipodal_point(centres, normals, p, inward, np.array([0.02, 0, 0]), 0.03, cos60)
+    assert best is not None and normals[best] @ [1, 0, 0] > 0.99  # the +x face opposes it
+    assert abs(centres[best][0] - 0.02) < 1e-9
+    # the anchor's radius keeps only the +y face: its samples near the +x edge oppose within
+    # 60-degree cones (cosines 0.8 and 0.6), none within 20 degrees
+    side = antipodal_point(centres, normals, p, inward, np.array([0, 0.02, 0]), 0.01, cos60)
+    assert side is not None and normals[side] @ [0, 1, 0] > 0.99 and centres[side][0] > 0
+    cos20 = np.cos(np.radians(20))
+    assert antipodal_point(centres, normals, p, inward, np.array([0, 0.02, 0]), 0.01, cos20) is None
+    # the +x face masked out (e.g. below the table): within 20-degree cones none is left
+    off = ~np.isclose(normals @ [1, 0, 0], 1.0)
+    assert antipodal_point(centres, normals, p, inward, centres[best], 0.05, cos20) == best
+    assert antipodal_point(centres, normals, p, inward, centres[best], 0.05, cos20, off) is None
+
+
+def test_antipodal_thumb_opposes_a_hook_and_stays_above_the_table():
+    motion, _traj, _ik, centre, radius = _sphere_case(("index", "middle"), shift=(0.07, 0, 0))
+    cfg = GraspConfig(antipodal=True, antipodal_radius=0.05)
+    c = motion.contacts["right"]
+    local, outward = c.point[1].copy(), c.normal[1].copy()  # FINGER_ORDER == Allegro tips + pinky
+    local, outward = local[:4], outward[:4]
+    used, out, nrm = _antipodal_thumb(motion, [1, 2], local, outward, cfg, 1.0, 0)
+    assert used == [0, 1, 2]  # the thumb the person did not use now opposes the two fingers
+    mid = -outward[1:3].mean(axis=0)
+    mid /= np.linalg.norm(mid)
+    assert float(out[0] / radius @ mid) > 0.9  # on the far side, along their inward normal
+    np.testing.assert_array_equal(out[1:], local[1:])
+    # the same sphere resting on the table: the far side under the pads is below it
+    low = motion.object_pos.copy()
+    low[:, 2] = radius - out[0][2] - 0.001 + low[:, 2] - low[0, 2]
+    motion.object_pos = low
+    used2, out2, _ = _antipodal_thumb(motion, [1, 2], local, outward, cfg, 1.0, 0)
+    if used2 == [0, 1, 2]:  # another opposing point above the table gap was found
+        height = (motion.object_rot[0] @ out2[0] + low[0])[2]
+        assert height > cfg.table_gap
+    assert _antipodal_thumb(motion, [], local, outward, cfg, 1.0, 0)[0] == []  # opened hand
