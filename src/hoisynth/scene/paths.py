@@ -14,11 +14,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hoisynth.scene.format import GoalRegion, Scene
+
+if TYPE_CHECKING:  # not imported at run time: scipy.spatial.transform costs ~0.4 s to import,
+    # a third of generate --scene's first sequence; a Rotation is recognised by its methods
+    from scipy.spatial.transform import Rotation
 
 
 def points_clearance(points: np.ndarray, scene: Scene, exclude: tuple[str, ...] = ()) -> np.ndarray:
@@ -39,7 +43,7 @@ def pose_vertices(
     if rotations is None:
         return v[None] + pos[:, None]
     mats = (
-        rotations.as_matrix() if isinstance(rotations, Rotation) else np.asarray(rotations, float)
+        rotations.as_matrix() if hasattr(rotations, "as_matrix") else np.asarray(rotations, float)
     )
     return np.einsum("tij,vj->tvi", mats.reshape(-1, 3, 3), v) + pos[:, None]
 
