@@ -411,3 +411,20 @@ def test_phase_times_add_up_to_the_generation_and_leave_nothing_wrapped(pipe) ->
     assert sum(wall for wall, _, _ in rows.values()) == pytest.approx(times.total_wall, rel=1e-6)
     assert "sampling.grasp" in times.format() and seq.metadata["contact_track"]["holds"] is not None
     assert set(times.as_dict()) == {*rows, "total"}
+
+
+def test_bench_generate_prints_the_phases_and_the_cpu_time(tiny_model) -> None:
+    from hoisynth.cli import app
+
+    runner = CliRunner()
+    args = ["bench", "generate", "--checkpoint", str(tiny_model), "--repeats", "0", "--steps", "2"]
+    out = runner.invoke(app, [*args, "--json"])
+    assert out.exit_code == 0, out.output
+    figures = json.loads(out.output.strip().splitlines()[-1])
+    assert figures["end_to_end_cpu_s"] > 0 and figures["first_sequence_s"] > 0
+    phases = figures["phases"]
+    assert {"sampling.grasp", "sampling.interaction", "refine", "track", "total"} <= set(phases)
+    assert phases["total"]["cpu_s"] >= phases["refine"]["cpu_s"] >= 0
+    text = runner.invoke(app, args)
+    assert text.exit_code == 0, text.output
+    assert "first sequence per phase" in text.output and "load average" in text.output
