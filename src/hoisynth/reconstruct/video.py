@@ -602,10 +602,10 @@ def find_recordings(folder: str | os.PathLike[str]) -> list[Path]:
 #: relative to OpenHand's joints, in the right hand's rest frame (x: wrist to fingers, y: out of
 #: the back of the hand, z: toward the thumb; metres at OpenHand's size; the left hand's are
 #: mirrored in x). Measured on 7 rendered OpenHand sequences (docs/reconstruction.md, session 9:
-#: least squares of the landmarks' pixel offsets from the true joints' projections over 1,077
-#: frames): the wrist 5 mm toward the fingers, the thumb base 7 mm off the palm, the index and
-#: middle bases 2-4 mm toward the wrist, so the landmarks' palm looks 3-10 % smaller than the
-#: model's and a PnP on the model's own palm puts the hand 1-6 cm too far.
+#: least squares of the landmarks' pixel offsets from the true joints' projections over about
+#: 1,050 frames): the wrist 5 mm toward the fingers, the thumb base 7 mm off the palm, the index
+#: and middle bases 2-4 mm toward the wrist, so the landmarks' palm looks a median 5 % (0-15 %)
+#: smaller than the model's and a PnP on the model's own palm put the hands 0-6 cm too far.
 MEDIAPIPE_PALM_OFFSETS: dict[str, np.ndarray] = {
     "openhand": np.array([
         [0.0050, 0.0038, -0.0032], [0.0043, 0.0071, 0.0053], [-0.0004, 0.0005, -0.0044],
