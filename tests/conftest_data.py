@@ -20,6 +20,12 @@ def tiny_config(num_train: int = 6, num_test: int = 2) -> SynthConfig:
         grasp_steps=60,
         grasp_candidates=2,
         texts_per_level=2,
+        # The data-v2 two-hand rule, which the fixtures' tests were written against (their
+        # two-hand cylinder, the lift-and-place the simulator tests replay); the v3 rule is
+        # tested on its own in test_synth_two_hands.py.
+        two_hand_min_size_m=0.10,
+        two_hand_share=0.20,
+        two_hand_clearance_m=None,
     )
 
 
