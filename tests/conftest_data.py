@@ -10,6 +10,12 @@ from hoisynth.data.synth.generate import SynthConfig, generate_dataset
 TINY_OBJECTS = ["glass_medium", "cylinder_medium"]
 
 
+#: The data-v2 two-hand rule, which the fixtures' tests were written against (their two-hand
+#: cylinder, the lift-and-place the simulator tests replay) and which needs no pair grasps (fast);
+#: the v3 rule is tested on its own in test_synth_two_hands.py.
+V2_TWO_HANDS = {"two_hand_min_size_m": 0.10, "two_hand_share": 0.20, "two_hand_clearance_m": None}
+
+
 def tiny_config(num_train: int = 6, num_test: int = 2) -> SynthConfig:
     return SynthConfig(
         num_train=num_train,
@@ -20,12 +26,7 @@ def tiny_config(num_train: int = 6, num_test: int = 2) -> SynthConfig:
         grasp_steps=60,
         grasp_candidates=2,
         texts_per_level=2,
-        # The data-v2 two-hand rule, which the fixtures' tests were written against (their
-        # two-hand cylinder, the lift-and-place the simulator tests replay); the v3 rule is
-        # tested on its own in test_synth_two_hands.py.
-        two_hand_min_size_m=0.10,
-        two_hand_share=0.20,
-        two_hand_clearance_m=None,
+        **V2_TWO_HANDS,
     )
 
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from conftest_data import TINY_OBJECTS
+from conftest_data import TINY_OBJECTS, V2_TWO_HANDS
 from hoisynth.data.sequence import HandTrack, HOISequence
 from hoisynth.data.synth.generate import SynthConfig, generate_dataset
 from hoisynth.errors import CheckpointError, EvaluationError, TrainingConfigError
@@ -58,6 +58,7 @@ def dataset(tmp_path_factory):
         grasp_steps=20,
         grasp_candidates=1,
         texts_per_level=1,
+        **V2_TWO_HANDS,
     )
     return generate_dataset(tmp_path_factory.mktemp("rec") / "ds", cfg, progress=False)
 
@@ -167,7 +168,8 @@ def test_save_load_roundtrip(trained, dataset, tmp_path):
     loaded = load_recognizer(trained.path)
     emb2, logits2 = embed_sequences(loaded, seqs, batch_size=3)
     np.testing.assert_allclose(emb2, emb, atol=1e-6)
-    np.testing.assert_allclose(logits2, logits, atol=1e-6)
+    # another batch size reorders float32 sums: equal to float precision, not bit for bit
+    np.testing.assert_allclose(logits2, logits, rtol=1e-6, atol=1e-6)
     assert loaded.classes == trained.model.classes and loaded.config == SMALL
     assert loaded.info["train_accuracy"] == pytest.approx(trained.train_accuracy)
     assert not loaded.training
