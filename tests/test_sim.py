@@ -276,7 +276,7 @@ def test_grasp_plan_retries_another_contact_set(tiny_dataset, monkeypatch):
     assert plan_grasps(motion, traj, SimConfig(grasp_retries=0))[2] == 0 and not calls
     # a planning rollout nothing can pass (the object 100 times heavier): every accepted contact
     # set is rolled out once, and the first is kept (a robot contact set only where it held)
-    variants = ({"min_bend": 10.0}, {}, {"squeeze": 0.006})
+    variants = ({"min_bend": 10.0}, {}, {"squeeze": 0.004})  # the person's set, 4 mm deep
     monkeypatch.setattr(simulate_module, "GRASP_VARIANTS", variants)
     _out, _report, v = plan_grasps(motion, traj, SimConfig(grasp_retries=2, plan_factors=(1, 100)))
     assert calls == [(1, 100)] * 2 and v == 0
