@@ -59,7 +59,11 @@ from hoisynth.geometry.contact import (
     LIFT_M,
     STILL_SPEED_M_S,
 )
-from hoisynth.geometry.penetration import mesh_penetration_depth, vertex_normals
+from hoisynth.geometry.penetration import (
+    hand_hand_depth,
+    mesh_penetration_depth,
+    vertex_normals,
+)
 from hoisynth.text.prompt import says_put_down
 
 if TYPE_CHECKING:
@@ -203,24 +207,6 @@ def pass_giver(text: str | None) -> str | None:
         return "left" if m.group(1).lower() == "right" else "right"
     m = re.search(r"\b(right|left)\b", text, re.I)
     return m.group(1).lower() if m else None
-
-
-def hand_hand_depth(
-    right: np.ndarray, left: np.ndarray, right_faces: np.ndarray, left_faces: np.ndarray
-) -> np.ndarray:
-    """(T,) deepest vertex of either hand inside the other (m, 0 if none), from (T, V, 3)
-    world vertices (:func:`mesh_penetration_depth` both ways; normals only on the frames
-    whose bounding boxes overlap)."""
-    r, le = np.asarray(right, np.float64), np.asarray(left, np.float64)
-    overlap = np.all((r.min(axis=1) <= le.max(axis=1)) & (r.max(axis=1) >= le.min(axis=1)), axis=1)
-    depth = np.zeros(r.shape[0])
-    idx = np.nonzero(overlap)[0]
-    if idx.size:
-        r, le = r[idx], le[idx]
-        d1, _, _ = mesh_penetration_depth(r, le, vertex_normals(le, left_faces))
-        d2, _, _ = mesh_penetration_depth(le, r, vertex_normals(r, right_faces))
-        depth[idx] = np.maximum(d1, d2)
-    return depth
 
 
 def oscillation_count(positions: np.ndarray, swing: float = 0.015) -> int:

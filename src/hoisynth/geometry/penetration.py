@@ -94,3 +94,21 @@ def mesh_penetration_depth(
     if directions:
         return depth, index, surface, way_out
     return depth, index, surface
+
+
+def hand_hand_depth(
+    right: np.ndarray, left: np.ndarray, right_faces: np.ndarray, left_faces: np.ndarray
+) -> np.ndarray:
+    """(T,) deepest vertex of either hand inside the other (m, 0 if none), from (T, V, 3)
+    world vertices (:func:`mesh_penetration_depth` both ways; normals only on the frames
+    whose bounding boxes overlap)."""
+    r, le = np.asarray(right, np.float64), np.asarray(left, np.float64)
+    overlap = np.all((r.min(axis=1) <= le.max(axis=1)) & (r.max(axis=1) >= le.min(axis=1)), axis=1)
+    depth = np.zeros(r.shape[0])
+    idx = np.nonzero(overlap)[0]
+    if idx.size:
+        r, le = r[idx], le[idx]
+        d1, _, _ = mesh_penetration_depth(r, le, vertex_normals(le, left_faces))
+        d2, _, _ = mesh_penetration_depth(le, r, vertex_normals(r, right_faces))
+        depth[idx] = np.maximum(d1, d2)
+    return depth

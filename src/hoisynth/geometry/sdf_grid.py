@@ -205,25 +205,9 @@ class SDFGrid(torch.nn.Module):
         Returns:
             (...,) interpolated signed distances.
         """
-        vals = self.values
-        p = torch.as_tensor(points)
-        if p.shape[-1:] != (3,):
-            raise ValueError(f"points must have shape (..., 3), got {tuple(p.shape)}")
-        p = p.to(dtype=vals.dtype, device=vals.device)
-        batch = p.shape[:-1]
-        p = p.reshape(-1, 3)
-
-        nx, ny, nz = vals.shape
-        top = torch.tensor([nx - 1, ny - 1, nz - 1], dtype=vals.dtype, device=vals.device)
-        g = (p - self.origin) / self.spacing  # continuous grid index
+        g, top, batch = self._grid_index(torch.as_tensor(points))
         gc = torch.minimum(torch.maximum(g, torch.zeros_like(top)), top)
-        # Trilinear interpolation by grid_sample (one fused kernel, differentiable in the
-        # points): with align_corners=True, -1 and +1 are the centres of the first and last
-        # samples; its (x, y, z) grid axes are the input's (W, H, D), i.e. our (z, y, x).
-        unit = (gc * (2.0 / top) - 1.0).flip(-1).reshape(1, 1, 1, -1, 3)
-        inside_value = F.grid_sample(
-            vals[None, None], unit, mode="bilinear", padding_mode="border", align_corners=True
-        ).reshape(-1)
+        inside_value = self._interpolate(gc, top)
 
         # Distance from the point to the grid box (zero inside the box). clamp_min keeps
         # the sqrt gradient finite where the distance is zero.
@@ -231,6 +215,30 @@ class SDFGrid(torch.nn.Module):
         sq = (diff * diff).sum(dim=-1)
         box_dist = torch.where(sq > 0, torch.sqrt(sq.clamp_min(1e-30)), torch.zeros_like(sq))
         return (inside_value + box_dist).reshape(batch)
+
+    def _grid_index(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Size]:
+        """(N, 3) continuous grid indices of (..., 3) points, the last index per axis, and the
+        points' batch shape."""
+        if p.shape[-1:] != (3,):
+            raise ValueError(f"points must have shape (..., 3), got {tuple(p.shape)}")
+        vals = self.values
+        p = p.to(dtype=vals.dtype, device=vals.device)
+        batch = p.shape[:-1]
+        nx, ny, nz = vals.shape
+        top = torch.tensor([nx - 1, ny - 1, nz - 1], dtype=vals.dtype, device=vals.device)
+        return (p.reshape(-1, 3) - self.origin) / self.spacing, top, batch
+
+    def _interpolate(self, g: torch.Tensor, top: torch.Tensor) -> torch.Tensor:
+        """(N,) trilinear values at (N, 3) grid indices inside the box.
+
+        By grid_sample (one fused kernel, differentiable in the points): with
+        align_corners=True, -1 and +1 are the centres of the first and last samples; its
+        (x, y, z) grid axes are the input's (W, H, D), i.e. our (z, y, x)."""
+        unit = (g * (2.0 / top) - 1.0).flip(-1).reshape(1, 1, 1, -1, 3)
+        return F.grid_sample(
+            self.values[None, None], unit, mode="bilinear", padding_mode="border",
+            align_corners=True,
+        ).reshape(-1)  # fmt: skip
 
     def query_in_box(self, points: torch.Tensor, fill: float = float("inf")) -> torch.Tensor:
         """:meth:`query`'s values (the same numbers) at the points inside the grid's box, and
@@ -241,23 +249,11 @@ class SDFGrid(torch.nn.Module):
         contact refinement's reach, the contact threshold) get the same decisions for much
         less work, as most of a sequence's hand vertices are far from the object.
         """
-        vals = self.values
-        p = torch.as_tensor(points).detach()
-        if p.shape[-1:] != (3,):
-            raise ValueError(f"points must have shape (..., 3), got {tuple(p.shape)}")
-        p = p.to(dtype=vals.dtype, device=vals.device)
-        batch = p.shape[:-1]
-        p = p.reshape(-1, 3)
-        nx, ny, nz = vals.shape
-        top = torch.tensor([nx - 1, ny - 1, nz - 1], dtype=vals.dtype, device=vals.device)
-        g = (p - self.origin) / self.spacing  # continuous grid index, as in query
+        g, top, batch = self._grid_index(torch.as_tensor(points).detach())
         inside = ((g >= 0) & (g <= top)).all(dim=-1)
-        out = torch.full((p.shape[0],), float(fill), dtype=vals.dtype, device=vals.device)
+        out = torch.full((g.shape[0],), float(fill), dtype=g.dtype, device=g.device)
         if bool(inside.any()):
-            unit = (g[inside] * (2.0 / top) - 1.0).flip(-1).reshape(1, 1, 1, -1, 3)
-            out[inside] = F.grid_sample(
-                vals[None, None], unit, mode="bilinear", padding_mode="border", align_corners=True
-            ).reshape(-1)
+            out[inside] = self._interpolate(g[inside], top)
         return out.reshape(batch)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:

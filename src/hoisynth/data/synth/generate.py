@@ -34,7 +34,7 @@ import multiprocessing as mp
 import multiprocessing.pool
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -347,21 +347,18 @@ def _choose_grasps(
 def two_hand_penetration(kin: HandKinematics, a: GraspResult, b: GraspResult) -> float:
     """How deep (m) two grasps of one object are in each other (both in the object's frame):
     the deeper of either hand's vertices inside the other hand's surface."""
-    from hoisynth.geometry.penetration import mesh_penetration_depth, vertex_normals
+    from hoisynth.geometry.penetration import hand_hand_depth
 
-    verts = [kin.vertices(g.side, *kin.grasp_wrist_local(g), g.hand_pose)[None] for g in (a, b)]
-    faces = [kin.hand.faces(g.side).numpy() for g in (a, b)]
-    normals = [vertex_normals(v, f) for v, f in zip(verts, faces, strict=True)]
-    depth_a = mesh_penetration_depth(verts[0], verts[1], normals[1])[0]
-    depth_b = mesh_penetration_depth(verts[1], verts[0], normals[0])[0]
-    return float(max(depth_a[0], depth_b[0]))
+    va, vb = (kin.vertices(g.side, *kin.grasp_wrist_local(g), g.hand_pose)[None] for g in (a, b))
+    faces_a, faces_b = (kin.hand.faces(g.side).numpy() for g in (a, b))
+    return float(hand_hand_depth(va, vb, faces_a, faces_b)[0])
 
 
 def _tracks_penetration(kin: HandKinematics, hands: dict[str, HandTrack]) -> float:
     """How deep (m) the two hands of a sequence get in each other on any frame."""
-    from hoisynth.geometry.penetration import mesh_penetration_depth, vertex_normals
+    from hoisynth.geometry.penetration import hand_hand_depth
 
-    verts, normals = {}, {}
+    verts = {}
     with torch.no_grad():
         for side, track in hands.items():
             out = kin.hand(
@@ -371,10 +368,9 @@ def _tracks_penetration(kin: HandKinematics, hands: dict[str, HandTrack]) -> flo
                 side=side,
             )
             verts[side] = out.vertices.double().numpy()
-            normals[side] = vertex_normals(verts[side], kin.hand.faces(side).numpy())
-    depth_r = mesh_penetration_depth(verts["right"], verts["left"], normals["left"])[0]
-    depth_l = mesh_penetration_depth(verts["left"], verts["right"], normals["right"])[0]
-    return float(max(depth_r.max(), depth_l.max()))
+    faces = {side: kin.hand.faces(side).numpy() for side in hands}
+    depth = hand_hand_depth(verts["right"], verts["left"], faces["right"], faces["left"])
+    return float(depth.max())
 
 
 def _choose_two_hand_grasps(
@@ -389,8 +385,6 @@ def _choose_two_hand_grasps(
     that agree on the object's yaw and clear ``config.two_hand_clearance_m``. Without such a
     pair the object is held by the right hand alone (the spec says so, so the texts do too),
     even one that is normally held with two: hands inside each other are worse data."""
-    from dataclasses import replace
-
     tol = float(config.two_hand_clearance_m or 0.0)
     pairs = []
     if all(grasps.pairs.get(side) for side in SIDES):  # grasps made for two-hand holds
@@ -515,8 +509,6 @@ def compose_sequence(
         and config.two_hand_path_check
         and _tracks_penetration(kin, hands) > config.two_hand_clearance_m
     ):  # the hands meet on the way to or from the object: one hand instead
-        from dataclasses import replace
-
         return compose_sequence(
             replace(spec, active_hands="right"), obj, grasps, kin, config, planner
         )
